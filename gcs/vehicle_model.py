@@ -129,6 +129,39 @@ class VehicleModel:
                 a2[below, 2] = np.maximum(a2[below, 2], 0.0)
         return VehicleState3(p2, v2, a2, pending)
 
+    def advance(
+        self, state: VehicleState3, command: np.ndarray, steps: int
+    ) -> tuple[VehicleState3, np.ndarray]:
+        """``steps`` calls of :meth:`step` under one held command, in one call.
+
+        Returns the final state and the positions after each step, (steps, N, 3) m. The same
+        arithmetic as :meth:`step`, with the per-call overhead paid once (the fast-time
+        simulator's inner loop).
+        """
+        u = np.asarray(command, dtype=float).reshape(state.position.shape)
+        u = np.where(np.isfinite(u), u, 0.0)
+        n = state.n
+        x = np.stack([state.position, state.velocity, state.accel]).reshape(3, n * 3)
+        d = self._delay
+        queue = np.concatenate([state.pending, np.broadcast_to(u, (steps, n, 3))], axis=0)
+        trace = np.empty((steps, n, 3))
+        ad, bd = self._ad, self._bd[:, None]
+        floor = self.floor_z
+        for k in range(steps):
+            x = ad @ x + bd * queue[k].reshape(1, -1)
+            if floor is not None:
+                z = x[0, 2::3]
+                below = z <= floor
+                if below.any():
+                    z[below] = floor
+                    vz, az = x[1, 2::3], x[2, 2::3]
+                    vz[below] = np.maximum(vz[below], 0.0)
+                    az[below] = np.maximum(az[below], 0.0)
+            trace[k] = x[0].reshape(n, 3)
+        x = x.reshape(3, n, 3)
+        pending = queue[steps:steps + d].copy() if d else state.pending
+        return VehicleState3(x[0].copy(), x[1].copy(), x[2].copy(), pending), trace
+
     def remove(self, state: VehicleState3, keep: np.ndarray) -> VehicleState3:
         """The state restricted to the vehicles selected by boolean mask or index array ``keep``."""
         return replace(

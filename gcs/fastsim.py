@@ -1,0 +1,217 @@
+"""Fast-time simulation of a whole mission: ``gcs simulate``.
+
+A simulated clock, the planner at the mission's control rate, the Eq. (8) vehicle model at
+``dynamics_hz`` (200 Hz or more), no network. The same :class:`~gcs.planner.Planner` and
+:class:`~gcs.tracker.MissionTracker` as the live service. Phases: take-off (vertical climb to the
+formation altitude), the goals in order, landing. Safety figures are taken on the true positions
+at every dynamics step, so nothing between control steps is missed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.controller import saturate
+from gcs.metrics import min_separation_series
+from gcs.mission import Mission
+from gcs.planner import Planner
+from gcs.steplog import StepLogWriter
+from gcs.tracker import MissionTracker
+from gcs.vehicle_model import VehicleModel
+
+__all__ = ["SimOptions", "SimResult", "log_header", "simulate"]
+
+ProgressFn = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    dynamics_hz: float = 200.0
+    log_path: Path | None = None
+    freeze_allocation: bool = False
+    # Vehicle removals, by simulated time (s) -> vehicle id: the vehicle stops being planned for
+    # (it is lost), is taken out of the world, and the others reallocate to N-1.
+    removals: Mapping[float, str] = field(default_factory=dict)
+    # Live goal changes, by simulated time (s) -> goal (x, y, z).
+    goal_changes: Mapping[float, tuple[float, float, float]] = field(default_factory=dict)
+    max_time_s: float | None = None
+    takeoff_speed: float = 0.4  # m/s
+    land_speed: float = 0.3  # m/s
+    progress: ProgressFn | None = None
+
+
+@dataclass
+class SimResult:
+    summary: dict[str, Any]
+    positions: np.ndarray  # final true positions of the remaining vehicles
+    ids: list[str]
+
+
+def log_header(mission: Mission) -> dict[str, Any]:
+    room = mission.arena
+    return {
+        "mission": mission.name,
+        "vehicle_ids": [v.id for v in mission.vehicle_list()],
+        "arena": {"lo": list(room.lo), "hi": list(room.hi)},
+        "obstacles": [o.model_dump() for o in mission.obstacles],
+        "goals": [list(map(float, g)) for g in mission.flight_goals()],
+        "formation": mission.formation.model_dump(),
+    }
+
+
+def start_positions(mission: Mission) -> np.ndarray:
+    """Start positions (N, 3) m, ENU: each vehicle's ``start``, or a grid in the arena's corner."""
+    vehicles = mission.vehicle_list()
+    lo = mission.arena.lo
+    cols = math.ceil(math.sqrt(len(vehicles)))
+    out = []
+    for k, v in enumerate(vehicles):
+        if v.start is not None:
+            out.append(v.start)
+        else:
+            r, c = divmod(k, cols)
+            out.append((lo[0] + 0.5 + 0.5 * c, lo[1] + 0.5 + 0.5 * r, lo[2]))
+    return np.asarray(out, dtype=float)
+
+
+def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
+    opts = options or SimOptions()
+    cfg = mission.planner_config()
+    if opts.freeze_allocation:
+        cfg = replace(cfg, freeze_allocation=True)
+    planner = Planner(cfg)
+    rate = mission.control.rate_hz
+    substeps = max(1, math.ceil(opts.dynamics_hz / rate))
+    dt = 1.0 / (rate * substeps)
+    model = VehicleModel(dt, floor_z=float(mission.arena.lo[2]))
+    ids = [v.id for v in mission.vehicle_list()]
+    state = model.initial(start_positions(mission))
+    goals = mission.flight_goals()
+    tracker = MissionTracker(goals=list(goals), tolerance=mission.goals.tolerance,
+                             vehicles=len(ids))
+    floor = float(mission.arena.lo[2])
+    altitude = floor + mission.formation.altitude
+    obstacles, room = cfg.obstacles, cfg.room
+    writer = StepLogWriter(opts.log_path, log_header(mission)) if opts.log_path else None
+    removals = sorted(opts.removals.items())
+    goal_changes = sorted(opts.goal_changes.items())
+    max_time = opts.max_time_s or (
+        mission.timeouts.takeoff_s + mission.goals.timeout_s * len(goals)
+        + mission.timeouts.land_s + 10.0
+    )
+    wall0 = time.perf_counter()
+    t = 0.0
+    phase = "takeoff"
+    goal_started = 0.0
+    step_count = 0
+
+    def distances(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d_obs = np.full(len(q), np.inf)
+        for obs in obstacles:
+            d_obs = np.minimum(d_obs, obs.distance_normal(q)[0])
+        # Walls and ceiling; the floor is where vehicles take off and land.
+        d_wall = (np.delete(room.faces(q)[0], 2, axis=1).min(axis=1) if room is not None
+                  else np.full(len(q), np.inf))
+        return d_obs, d_wall
+
+    try:
+        while phase != "done":
+            if t > max_time:
+                tracker.failure = f"mission did not finish within {max_time:.0f} s (simulated)"
+                break
+            while removals and removals[0][0] <= t:
+                _, vid = removals.pop(0)
+                if vid in ids:
+                    k = ids.index(vid)
+                    keep = np.arange(len(ids)) != k
+                    state = model.remove(state, keep)
+                    ids.pop(k)
+                    tracker.vehicles_lost.append(vid)
+                    if writer:
+                        writer.event(t, "vehicle_lost", vid)
+            while goal_changes and goal_changes[0][0] <= t:
+                _, g = goal_changes.pop(0)
+                tracker.add_goal_now(np.asarray(g, dtype=float))
+                if writer:
+                    writer.event(t, "goal", str(list(g)))
+            q = state.position
+            if len(ids) == 0:
+                tracker.failure = "every vehicle was lost"
+                break
+            reallocated = False
+            ferr: float | None = None
+            assign = None
+            goal = tracker.current_goal
+            if phase == "takeoff":
+                u = np.zeros_like(q)
+                u[:, 2] = np.clip(2.0 * (altitude - q[:, 2]), -opts.takeoff_speed,
+                                  opts.takeoff_speed)
+                if np.all(np.abs(q[:, 2] - altitude) < 0.05):
+                    phase, goal_started = "goals", t
+                    continue
+            elif phase == "goals":
+                if tracker.done:
+                    phase = "land"
+                    continue
+                if t - goal_started > mission.goals.timeout_s:
+                    tracker.failure = (f"goal {tracker.goal_index + 1} not reached within "
+                                       f"{mission.goals.timeout_s:.0f} s")
+                    break
+                plan = planner.step(q, goal, ids)
+                u, reallocated, ferr, assign = (plan.velocity, plan.reallocated,
+                                                plan.formation_error, plan.assign)
+                if tracker.check_arrival(q):
+                    goal_started = t
+                    if writer:
+                        writer.event(t, "goal_reached", str(tracker.goals_reached))
+            else:  # land
+                u = np.zeros_like(q)
+                u[:, 2] = -opts.land_speed
+                if np.all(q[:, 2] <= floor + 0.02):
+                    phase = "done"
+                    tracker.completed = tracker.goals_reached == tracker.goals_total
+                    continue
+            u = saturate(u, cfg.gains.v_max)
+            t_step = t
+            state, trace = model.advance(state, u, substeps)
+            t += substeps * dt
+            # Safety figures on this control step's positions and on every dynamics step after
+            # it, so nothing between control steps is missed.
+            snaps = np.concatenate([q[None], trace])
+            d_o, d_w = distances(snaps.reshape(-1, 3))
+            sep = min_separation_series(snaps)
+            tracker.observe(t_step, ids, q, d_o, d_w, reallocated, ferr, separation=sep)
+            if writer:
+                d_now = d_o[: len(q)]
+                writer.step(t_step, phase, tracker.goal_index if goal is not None else None,
+                            goal, ids, q, u, assign, ferr if ferr is not None else float("nan"),
+                            min_separation_series(q[None]),
+                            float(d_now.min()) if len(d_now) else float("inf"))
+            step_count += 1
+            if opts.progress and step_count % max(1, int(rate)) == 0:
+                opts.progress({
+                    "t": t, "phase": phase, "goal": tracker.goal_index,
+                    "goals_total": tracker.goals_total, "min_separation": tracker.min_separation,
+                    "formation_error": ferr,
+                })
+        q = state.position
+        if len(ids):
+            tracker.observe(t, ids, q)
+    finally:
+        if writer:
+            writer.close()
+    wall = time.perf_counter() - wall0
+    summary = tracker.summary(
+        wall_clock_s=round(wall, 3),
+        speedup=round((tracker.end_time or 0.0) / wall, 1) if wall > 0 else None,
+        control_rate_hz=rate,
+        dynamics_hz=round(1.0 / dt, 1),
+    )
+    return SimResult(summary, state.position.copy(), list(ids))
