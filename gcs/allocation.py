@@ -129,11 +129,10 @@ class Allocator:
     def step(self, cost: np.ndarray) -> AllocationResult:
         """Allocate for this step's cost matrix ((N, N) m^2)."""
         prev = self._prev
-        if self.frozen and prev is not None and len(prev) == len(cost):
-            c = assignment_cost(cost, prev)
-            return AllocationResult(prev, c, c, changed=False)
         best = solve(cost, self.method)
         best_cost = assignment_cost(cost, best)
+        if self.frozen and prev is not None and len(prev) == len(cost):
+            return AllocationResult(prev, assignment_cost(cost, prev), best_cost, changed=False)
         if prev is not None and len(prev) == len(best):
             prev_cost = assignment_cost(cost, prev)
             if prev_cost <= best_cost + self.margin_m2 + self.rel_margin * best_cost:

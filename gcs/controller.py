@@ -28,9 +28,11 @@ __all__ = [
     "Gains",
     "formation_angle",
     "formation_term",
+    "formation_term_parts",
     "group_velocity",
     "obstacle_forces",
     "pair_omega",
+    "pair_omega_parts",
     "pair_potential",
     "room_forces",
     "saturate",
@@ -47,6 +49,11 @@ class Gains:
     d0: obstacles' radius of influence (m). v_max: speed limit (m/s).
     k_alt: altitude hold gain (1/s); not in the paper, whose formation is planar.
     min_distance: guard (m) below which distances are clamped in every division.
+    safety_priority: saturate the steering terms (u_d, formation attraction, rotation) to
+      v_max *before* adding the repulsive terms (vehicle-vehicle 1/beta^k part of Omega,
+      obstacles, walls), then saturate again. Eq. (7) is unchanged when nothing saturates; when
+      something does, a large formation error can no longer drown a repulsion. Not in the paper
+      (which saturates once): off by default, see the README for why missions/arrow.yaml uses it.
     """
 
     k_a: float = 0.2
@@ -59,6 +66,7 @@ class Gains:
     v_max: float = 0.5
     k_alt: float = 1.0
     min_distance: float = 0.01
+    safety_priority: bool = False
 
 
 def formation_angle(barycenter: np.ndarray, goal: np.ndarray, fallback: float = 0.0) -> float:
@@ -81,12 +89,22 @@ def group_velocity(barycenter: np.ndarray, goal: np.ndarray, k_a: float) -> np.n
 def pair_omega(
     rel: np.ndarray, l: np.ndarray, delta: float, k: float, min_distance: float = 0.01
 ) -> np.ndarray:
+    """``Omega_ij`` (corrected, NOTES.md) for P pairs, (P, 3); see :func:`pair_omega_parts`."""
+    attract, repel = pair_omega_parts(rel, l, delta, k, min_distance)
+    return attract + repel
+
+
+def pair_omega_parts(
+    rel: np.ndarray, l: np.ndarray, delta: float, k: float, min_distance: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
     """``Omega_ij`` (corrected, NOTES.md) for P pairs: (P, 3).
 
     ``rel = q_i - q_j`` and ``l = l_ij = q^f_pi(i) - q^f_pi(j)`` are (P, 3) m. This is the gradient
-    of ``gamma_ij + delta (beta_ij^k / beta_ijl^(2k) + 1 / beta_ij^k)`` with respect to ``q_i``.
-    Closer than ``min_distance`` the repulsion is evaluated at ``min_distance`` (bounded); at
-    coincidence it pushes along ``l_ij``.
+    of ``gamma_ij + delta (beta_ij^k / beta_ijl^(2k) + 1 / beta_ij^k)`` with respect to ``q_i``,
+    returned in two parts that sum to it: the shape-keeping part ``(q_i - q_j - l_ij) +
+    delta k beta_ij^(k-1) / beta_ijl^(2k) (q_i - q_j)`` and the collision part
+    ``-delta k beta_ij^(-k-1) (q_i - q_j)``. Closer than ``min_distance`` the collision part is
+    evaluated at ``min_distance`` (bounded); at coincidence it pushes along ``l_ij``.
     """
     rn = np.linalg.norm(rel, axis=1)
     ln = np.linalg.norm(l, axis=1)
@@ -103,9 +121,11 @@ def pair_omega(
         rn_c = np.maximum(rn, min_distance)
     else:
         rel_c, rn_c = rel, rn
-    beta = 0.5 * rn_c**2
-    coef = delta * k * beta ** (k - 1.0) * (beta_l ** (-2.0 * k) - beta ** (-2.0 * k))
-    return (rel - l) + coef[:, None] * rel_c
+    beta = 0.5 * rn**2
+    attract = (rel - l) + (delta * k * beta ** (k - 1.0) * beta_l ** (-2.0 * k))[:, None] * rel
+    beta_c = 0.5 * rn_c**2
+    repel = (-delta * k * beta_c ** (-k - 1.0))[:, None] * rel_c
+    return attract, repel
 
 
 def pair_potential(rel: np.ndarray, l: np.ndarray, delta: float, k: float) -> np.ndarray:
@@ -127,21 +147,38 @@ def formation_term(
     k: float,
     min_distance: float = 0.01,
 ) -> np.ndarray:
-    """``sum_{j in N_i} Omega_ij`` for every vehicle, (N, 3).
+    """``sum_{j in N_i} Omega_ij`` for every vehicle, (N, 3); see :func:`formation_term_parts`."""
+    attract, repel = formation_term_parts(positions, slots, pairs, delta, k, min_distance)
+    return attract + repel
+
+
+def formation_term_parts(
+    positions: np.ndarray,
+    slots: np.ndarray,
+    pairs: np.ndarray,
+    delta: float,
+    k: float,
+    min_distance: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``sum_{j in N_i} Omega_ij`` for every vehicle, split as in :func:`pair_omega_parts`.
 
     ``slots``: (N, 3) the slot assigned to each vehicle (``q^f_pi(i)``), so ``l_ij = slots[i] -
     slots[j]``. ``pairs``: (P, 2) unordered neighbour pairs (i < j); the neighbourhood is symmetric
     and ``Omega_ji = -Omega_ij``, so each pair is evaluated once.
     """
     n = len(positions)
-    out = np.zeros((n, 3))
     if len(pairs) == 0:
-        return out
+        return np.zeros((n, 3)), np.zeros((n, 3))
     i, j = pairs[:, 0], pairs[:, 1]
-    om = pair_omega(positions[i] - positions[j], slots[i] - slots[j], delta, k, min_distance)
-    for axis in range(3):
-        out[:, axis] = np.bincount(i, om[:, axis], n) - np.bincount(j, om[:, axis], n)
-    return out
+    parts = pair_omega_parts(positions[i] - positions[j], slots[i] - slots[j], delta, k,
+                             min_distance)
+    out = []
+    for om in parts:
+        acc = np.empty((n, 3))
+        for axis in range(3):
+            acc[:, axis] = np.bincount(i, om[:, axis], n) - np.bincount(j, om[:, axis], n)
+        out.append(acc)
+    return out[0], out[1]
 
 
 def _repulsion(d: np.ndarray, d0: float, k_r: float, min_distance: float) -> np.ndarray:
@@ -231,8 +268,12 @@ def velocity_command(
     b = q.mean(axis=0)
     u = np.broadcast_to(group_velocity(b, goal, gains.k_a), q.shape).copy()
     u[:, 2] = gains.k_alt * (goal[2] - q[:, 2])
-    u -= gains.c * formation_term(q, slots, pairs, gains.delta, gains.k, gains.min_distance)
+    attract, repel = formation_term_parts(q, slots, pairs, gains.delta, gains.k,
+                                          gains.min_distance)
     rep, rot, d_obs = obstacle_forces(q, goal, obstacles, gains)
     walls, d_room = room_forces(q, room, gains)
-    u += rep + rot + walls
-    return saturate(u, gains.v_max), d_obs, d_room
+    u += rot - gains.c * attract
+    safety = rep + walls - gains.c * repel
+    if gains.safety_priority:
+        u = saturate(u, gains.v_max)
+    return saturate(u + safety, gains.v_max), d_obs, d_room

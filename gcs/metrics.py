@@ -27,7 +27,7 @@ def min_separation(positions: np.ndarray) -> float:
 def min_separation_series(positions: np.ndarray) -> float:
     """Smallest vehicle distance over several snapshots, (S, N, 3) m -> m."""
     q = np.asarray(positions, dtype=float)
-    s, n = q.shape[:2]
+    n = q.shape[1]
     if n < 2:
         return float("inf")
     if n > 64:

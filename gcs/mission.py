@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -28,8 +29,19 @@ from gcs.shapes import SHAPES
 
 __all__ = ["Mission", "MissionError", "load_mission", "parse_mission"]
 
-Vec3 = tuple[float, float, float]
-Vec2 = tuple[float, float]
+
+
+def _length(n: int, what: str):
+    def check(v: Any) -> Any:
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise ValueError(f"expected {n} numbers {what} in metres")
+        return v
+
+    return BeforeValidator(check)
+
+
+Vec3 = Annotated[tuple[float, float, float], _length(3, "[x, y, z]")]
+Vec2 = Annotated[tuple[float, float], _length(2, "[x, y]")]
 PosFloat = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 
@@ -102,6 +114,7 @@ class GainsSpec(_Model):
     d0: PosFloat = 1.0
     v_max: PosFloat = 0.5
     k_alt: NonNeg = 1.0
+    safety_priority: bool = False
 
     def to_gains(self) -> Gains:
         return Gains(**self.model_dump())
@@ -238,7 +251,8 @@ class Mission(_Model):
         return self
 
     def _arena_text(self) -> str:
-        return f"{list(self.arena.lo)}..{list(self.arena.hi)}"
+        lo, hi = (", ".join(f"{v:g}" for v in a) for a in (self.arena.lo, self.arena.hi))
+        return f"[{lo}]..[{hi}]"
 
     def vehicle_list(self) -> list[VehicleSpec]:
         v = self.vehicles
@@ -311,9 +325,9 @@ def _format_error(path: str, err: ValidationError) -> str:
     kind = e["type"]
     if kind == "value_error":
         msg = str(e.get("ctx", {}).get("error", e["msg"]))
-        if msg.split(":")[0].count(".") >= 1 or msg.startswith(("vehicles", "goals", "formation")):
+        if not loc:  # a cross-field check: its message names the fields itself
             return f"{path}: {msg}"
-        return f"{path}: {loc or 'mission'}: {msg}"
+        return f"{path}: {loc}: {msg}, got {_describe(e.get('input'))}"
     expected = _EXPECT.get(kind, e["msg"][0].lower() + e["msg"][1:])
     if kind in ("too_short", "too_long", "tuple_type") and "Vec" not in expected:
         expected = e["msg"][0].lower() + e["msg"][1:]
@@ -323,6 +337,9 @@ def _format_error(path: str, err: ValidationError) -> str:
 
 
 def parse_mission(data: Any, path: str = "<mission>") -> Mission:
+    if data is None:
+        raise MissionError(f"{path}: the mission file is empty; expected at least the "
+                           "sections vehicles and goals")
     if not isinstance(data, dict):
         raise MissionError(f"{path}: expected a YAML mapping of mission sections, got "
                            f"{type(data).__name__}")

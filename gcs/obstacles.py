@@ -73,7 +73,7 @@ class Box:
 
 @dataclass(frozen=True)
 class Cylinder:
-    """Vertical cylinder: axis through ``center`` (x, y), ``radius``, from ``z_min`` to ``z_max``."""
+    """Vertical cylinder: axis through ``center`` (x, y), ``radius``, ``z_min`` to ``z_max`` (m)."""
 
     center: tuple[float, float]
     radius: float

@@ -26,7 +26,7 @@ def _arrow(n: int) -> np.ndarray:
     """Arrow pointing along +x with unit pitch (not centred)."""
     if n <= 2:
         return np.array([[-float(k), 0.0] for k in range(n)])
-    arm = max(1, (n - 1) // 3)
+    arm = max(1, round((n - 1) / 3))
     shaft = n - 1 - 2 * arm
     pts = [(0.0, 0.0)]
     for k in range(1, arm + 1):

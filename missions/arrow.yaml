@@ -1,7 +1,9 @@
 # The paper's experiment (Section IV.C): 7 vehicles at rest in one corner of a 6 x 5 x 2 m room,
 # three goals in the other corners visited in random order (from the seed), a large sphere in
-# the middle. Gains are Table 1's. `gcs start --mission missions/arrow.yaml` flies it on
-# simulated PX4-like vehicles (sim://); `gcs simulate --mission missions/arrow.yaml` in fast time.
+# the middle. Gains are Table 1's except delta (0.004, was 0.002) and safety_priority (the
+# repulsions are added after the steering terms are saturated); missions/arrow_table1.yaml keeps
+# Table 1 exactly, and the README compares the two. `gcs start --mission missions/arrow.yaml`
+# flies it on simulated PX4-like vehicles (sim://); `gcs simulate` flies it in fast time.
 name: arrow
 vehicles:
   - {id: uav1, link: "sim://", system_id: 1, start: [0.5, 0.5, 0.0]}
@@ -15,15 +17,16 @@ formation:
   shape: arrow
   spacing: 0.6        # d, m (Table 1)
   altitude: 1.0       # m
-gains:                # Table 1
+gains:                # Table 1, tuned (see the header)
   k_a: 0.2
   k: 1
-  delta: 0.002
+  delta: 0.004        # Table 1: 0.002
   c: 0.2
   k_r: 0.02
   k_g: 0.1
   d0: 1.0
   v_max: 0.5
+  safety_priority: true   # not in the paper: see gcs/controller.py Gains
 arena:
   size: [6.0, 5.0, 2.0]
   origin: [0.0, 0.0, 0.0]

@@ -1,0 +1,237 @@
+"""Autopilot strategies: how PX4 and ArduPilot spell the same intentions. One class each.
+
+The strategy is chosen from the vehicle's HEARTBEAT ``autopilot`` field
+(:func:`strategy_for`). It decodes flight-mode names for telemetry and turns take-off, velocity
+control, hold and land into commands through a small :class:`VehicleOps` interface that the
+vehicle handle provides (commands with acknowledgement, zero-velocity pre-streaming, home
+altitude). Arming and disarming are the same on every autopilot and live in the handle.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Awaitable, Callable
+from typing import Protocol
+
+from links.mavlink.messages import mavlink
+
+__all__ = [
+    "PX4",
+    "ArduPilotCopter",
+    "AutopilotStrategy",
+    "GenericAutopilot",
+    "UnsupportedOperation",
+    "VehicleOps",
+    "strategy_for",
+]
+
+NAN = math.nan
+CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+
+
+class UnsupportedOperation(Exception):
+    """The autopilot strategy has no way to do this (reported as a CommandError)."""
+
+
+class VehicleOps(Protocol):
+    """What a strategy may ask of a vehicle handle."""
+
+    async def command(self, command: int, *params: float) -> None:
+        """COMMAND_LONG with retries; raises CommandError / CommandTimeout."""
+
+    async def with_zero_velocity_stream(self, lead_s: float, action: Callable[[], Awaitable]):
+        """Stream zero-velocity set points for ``lead_s`` seconds, then run ``action`` while
+        still streaming; streaming continues afterwards for the normal keep-alive window."""
+
+    @property
+    def home_amsl_m(self) -> float | None:
+        """Home altitude above mean sea level, m, when the vehicle has reported it."""
+
+
+class AutopilotStrategy(abc.ABC):
+    """One autopilot family's modes and command sequences."""
+
+    name: str = "unknown"
+
+    @abc.abstractmethod
+    def mode_name(self, base_mode: int, custom_mode: int) -> str:
+        """Flight-mode name from HEARTBEAT ``base_mode`` / ``custom_mode``."""
+
+    @abc.abstractmethod
+    async def takeoff(self, v: VehicleOps, altitude_m: float) -> None: ...
+
+    @abc.abstractmethod
+    async def start_velocity_control(self, v: VehicleOps) -> None: ...
+
+    @abc.abstractmethod
+    async def hold(self, v: VehicleOps) -> None: ...
+
+    @abc.abstractmethod
+    async def land(self, v: VehicleOps) -> None: ...
+
+
+# PX4 packs its mode into custom_mode: main mode in bits 16..23, sub mode in bits 24..31.
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_ACRO = 5
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+PX4_MAIN_RATTITUDE = 8
+PX4_AUTO_READY = 1
+PX4_AUTO_TAKEOFF = 2
+PX4_AUTO_LOITER = 3
+PX4_AUTO_MISSION = 4
+PX4_AUTO_RTL = 5
+PX4_AUTO_LAND = 6
+PX4_AUTO_FOLLOW_TARGET = 8
+PX4_AUTO_PRECLAND = 9
+
+_PX4_MAIN = {
+    PX4_MAIN_MANUAL: "MANUAL",
+    PX4_MAIN_ALTCTL: "ALTCTL",
+    PX4_MAIN_POSCTL: "POSCTL",
+    PX4_MAIN_ACRO: "ACRO",
+    PX4_MAIN_OFFBOARD: "OFFBOARD",
+    PX4_MAIN_STABILIZED: "STABILIZED",
+    PX4_MAIN_RATTITUDE: "RATTITUDE",
+}
+_PX4_AUTO = {
+    PX4_AUTO_READY: "READY",
+    PX4_AUTO_TAKEOFF: "TAKEOFF",
+    PX4_AUTO_LOITER: "HOLD",
+    PX4_AUTO_MISSION: "MISSION",
+    PX4_AUTO_RTL: "RTL",
+    PX4_AUTO_LAND: "LAND",
+    7: "RTGS",
+    PX4_AUTO_FOLLOW_TARGET: "FOLLOW_TARGET",
+    PX4_AUTO_PRECLAND: "PRECLAND",
+}
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4 custom_mode word for a main/sub mode pair (as PX4 puts it in HEARTBEAT)."""
+    return (main << 16) | (sub << 24)
+
+
+class PX4(AutopilotStrategy):
+    """PX4: OFFBOARD for velocity control (needs set points streaming before the switch),
+    AUTO_LOITER ("HOLD"), NAV_LAND, NAV_TAKEOFF.
+
+    Args:
+        offboard_lead_s: how long zero-velocity set points stream before OFFBOARD is requested.
+            PX4 refuses OFFBOARD unless set points already arrive (and falls back when they stop
+            for COM_OF_LOSS_T); half a second at the keep-alive rate gives it several.
+    """
+
+    name = "px4"
+
+    def __init__(self, offboard_lead_s: float = 0.5) -> None:
+        self.offboard_lead_s = offboard_lead_s
+
+    def mode_name(self, base_mode: int, custom_mode: int) -> str:
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return "UNKNOWN"
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        if main == PX4_MAIN_AUTO:
+            return _PX4_AUTO.get(sub, "AUTO")
+        return _PX4_MAIN.get(main, f"PX4_MODE_{main}_{sub}")
+
+    async def _set_mode(self, v: VehicleOps, main: int, sub: int = 0) -> None:
+        await v.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, float(main), float(sub))
+
+    async def takeoff(self, v: VehicleOps, altitude_m: float) -> None:
+        # PX4 reads param7 as AMSL; NaN makes it use MIS_TAKEOFF_ALT instead.
+        home = v.home_amsl_m
+        alt = home + altitude_m if home is not None else NAN
+        await v.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, 0.0, 0.0, NAN, NAN, NAN, alt)
+
+    async def start_velocity_control(self, v: VehicleOps) -> None:
+        await v.with_zero_velocity_stream(
+            self.offboard_lead_s, lambda: self._set_mode(v, PX4_MAIN_OFFBOARD)
+        )
+
+    async def hold(self, v: VehicleOps) -> None:
+        await self._set_mode(v, PX4_MAIN_AUTO, PX4_AUTO_LOITER)
+
+    async def land(self, v: VehicleOps) -> None:
+        await v.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, NAN, NAN, NAN, NAN)
+
+
+AP_COPTER_GUIDED = 4
+AP_COPTER_LAND = 9
+AP_COPTER_BRAKE = 17
+
+
+class ArduPilotCopter(AutopilotStrategy):
+    """ArduPilot (Copter numbering): GUIDED (4) for take-off and velocity control, LAND (9),
+    BRAKE (17) to hold.
+
+    Hold uses BRAKE rather than LOITER because LOITER takes pilot stick input (throttle
+    included) and a GCS-only swarm has no sticks; BRAKE holds position until the next mode.
+    """
+
+    name = "ardupilot"
+
+    def mode_name(self, base_mode: int, custom_mode: int) -> str:
+        entry = mavlink.enums["COPTER_MODE"].get(custom_mode)
+        if entry is None or entry.name.endswith("ENUM_END"):
+            return f"AP_MODE_{custom_mode}"
+        return entry.name.removeprefix("COPTER_MODE_")
+
+    async def _set_mode(self, v: VehicleOps, custom_mode: int) -> None:
+        await v.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, float(custom_mode))
+
+    async def takeoff(self, v: VehicleOps, altitude_m: float) -> None:
+        # ArduPilot takes off only in GUIDED and reads param7 as metres above home.
+        await self._set_mode(v, AP_COPTER_GUIDED)
+        await v.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, NAN, 0.0, 0.0, altitude_m)
+
+    async def start_velocity_control(self, v: VehicleOps) -> None:
+        await self._set_mode(v, AP_COPTER_GUIDED)
+
+    async def hold(self, v: VehicleOps) -> None:
+        await self._set_mode(v, AP_COPTER_BRAKE)
+
+    async def land(self, v: VehicleOps) -> None:
+        await self._set_mode(v, AP_COPTER_LAND)
+
+
+class GenericAutopilot(AutopilotStrategy):
+    """An autopilot we have no strategy for: modes are reported by number, mode-dependent
+    operations fail clearly (arming and disarming still work; they are common commands)."""
+
+    name = "unknown"
+
+    def __init__(self, autopilot: int | None = None) -> None:
+        self.autopilot = autopilot
+
+    def mode_name(self, base_mode: int, custom_mode: int) -> str:
+        return f"MODE_{custom_mode}"
+
+    def _unsupported(self, what: str):
+        raise UnsupportedOperation(f"{what} not supported for MAV_AUTOPILOT {self.autopilot}")
+
+    async def takeoff(self, v: VehicleOps, altitude_m: float) -> None:
+        self._unsupported("takeoff")
+
+    async def start_velocity_control(self, v: VehicleOps) -> None:
+        self._unsupported("velocity control")
+
+    async def hold(self, v: VehicleOps) -> None:
+        self._unsupported("hold")
+
+    async def land(self, v: VehicleOps) -> None:
+        self._unsupported("land")
+
+
+def strategy_for(autopilot: int, offboard_lead_s: float = 0.5) -> AutopilotStrategy:
+    """The strategy for a HEARTBEAT ``autopilot`` value (MAV_AUTOPILOT)."""
+    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return PX4(offboard_lead_s)
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ArduPilotCopter()
+    return GenericAutopilot(autopilot)

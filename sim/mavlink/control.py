@@ -1,0 +1,131 @@
+"""A multicopter position/velocity controller for N vehicles at once, in the style of PX4's.
+
+Each vehicle's flight logic (its commander/navigator, :mod:`sim.mavlink.vehicle`) writes a row of
+:class:`ControlTargets`: per axis either a position to hold (with optional velocity feed-forward)
+or a velocity to fly, plus a heading or yaw rate, speed limits and whether motors run.
+:func:`control` turns all rows into velocity set points for the plant in one vectorized pass,
+every physics step. Takeoff and landing are just targets here (climb to a height at the takeoff
+speed, descend at the landing speed), so they go through the same Eq. (8) model.
+
+World ENU, metres, seconds, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .frames import wrap_pi
+from .physics import PlantCommand, PlantState
+
+__all__ = ["ControlGains", "ControlTargets", "control"]
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Position P gains (1/s) and heading gain (1/s), as PX4's MPC_XY_P / MPC_Z_P."""
+
+    xy: float = 0.95
+    z: float = 1.0
+    yaw: float = 2.0
+
+
+@dataclass
+class ControlTargets:
+    """Set points of N vehicles (mutable rows; one writer per row: that vehicle's logic).
+
+    Attributes:
+        position: (N, 3) m ENU; NaN on an axis means "no position on this axis".
+        velocity: (N, 3) m/s ENU; the velocity to fly, or feed-forward where a position is set.
+        accel: (N, 3) m/s^2 ENU; where finite, integrated into ``velocity`` each step.
+        yaw: (N,) rad ENU heading to hold; NaN means "use yaw_rate".
+        yaw_rate: (N,) rad/s ENU.
+        max_xy, max_up, max_down: (N,) m/s speed limits (horizontal norm, climb, descent).
+        max_yaw_rate: (N,) rad/s.
+        powered: (N,) bool, motors running.
+    """
+
+    n: int
+    position: np.ndarray = field(init=False)
+    velocity: np.ndarray = field(init=False)
+    accel: np.ndarray = field(init=False)
+    yaw: np.ndarray = field(init=False)
+    yaw_rate: np.ndarray = field(init=False)
+    max_xy: np.ndarray = field(init=False)
+    max_up: np.ndarray = field(init=False)
+    max_down: np.ndarray = field(init=False)
+    max_yaw_rate: np.ndarray = field(init=False)
+    powered: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = self.n
+        self.position = np.full((n, 3), np.nan)
+        self.velocity = np.zeros((n, 3))
+        self.accel = np.full((n, 3), np.nan)
+        self.yaw = np.full(n, np.nan)
+        self.yaw_rate = np.zeros(n)
+        self.max_xy = np.full(n, 12.0)
+        self.max_up = np.full(n, 3.0)
+        self.max_down = np.full(n, 1.5)
+        self.max_yaw_rate = np.full(n, math.radians(45.0))
+        self.powered = np.zeros(n, dtype=bool)
+
+    def set_row(
+        self,
+        i: int,
+        *,
+        position: np.ndarray | None = None,
+        velocity: np.ndarray | None = None,
+        accel: np.ndarray | None = None,
+        yaw: float = math.nan,
+        yaw_rate: float = 0.0,
+        max_xy: float,
+        max_up: float,
+        max_down: float,
+        max_yaw_rate: float,
+        powered: bool,
+    ) -> None:
+        """Replace vehicle ``i``'s set points; omitted vectors mean none (NaN / zero)."""
+        self.position[i] = np.nan if position is None else position
+        self.velocity[i] = 0.0 if velocity is None else np.nan_to_num(velocity)
+        self.accel[i] = np.nan if accel is None else accel
+        self.yaw[i] = yaw
+        self.yaw_rate[i] = yaw_rate if math.isfinite(yaw_rate) else 0.0
+        self.max_xy[i] = max_xy
+        self.max_up[i] = max_up
+        self.max_down[i] = max_down
+        self.max_yaw_rate[i] = max_yaw_rate
+        self.powered[i] = powered
+
+
+def control(
+    targets: ControlTargets, state: PlantState, dt: float, gains: ControlGains | None = None
+) -> PlantCommand:
+    """Velocity and yaw-rate set points for every vehicle from its targets (vectorized).
+
+    Per axis: ``v = v_ff + K (p_target - p)`` where a position is set, else ``v = v_target``;
+    then the horizontal norm is limited to ``max_xy`` and the vertical part to
+    ``[-max_down, max_up]``. Acceleration targets are integrated into the velocity target
+    (the only state this function keeps, and it keeps it in ``targets``).
+    """
+    g = gains or ControlGains()
+    acc_set = np.isfinite(targets.accel)
+    if acc_set.any():
+        targets.velocity[acc_set] += targets.accel[acc_set] * dt
+    pos_set = np.isfinite(targets.position)
+    gain = np.array([g.xy, g.xy, g.z])
+    error = np.where(pos_set, targets.position - state.position, 0.0)
+    vel = targets.velocity + gain * error
+    # Limit horizontal speed by norm, vertical by direction.
+    xy = vel[:, :2]
+    speed = np.linalg.norm(xy, axis=1)
+    scale = np.where(speed > targets.max_xy, targets.max_xy / np.maximum(speed, 1e-9), 1.0)
+    vel[:, :2] = xy * scale[:, None]
+    vel[:, 2] = np.clip(vel[:, 2], -targets.max_down, targets.max_up)
+    yaw_set = np.isfinite(targets.yaw)
+    yaw_err = np.where(yaw_set, wrap_pi(np.nan_to_num(targets.yaw) - state.yaw), 0.0)
+    yaw_rate = np.where(yaw_set, g.yaw * yaw_err, targets.yaw_rate)
+    yaw_rate = np.clip(yaw_rate, -targets.max_yaw_rate, targets.max_yaw_rate)
+    return PlantCommand(velocity=vel, yaw_rate=yaw_rate, powered=targets.powered.copy())

@@ -1,0 +1,147 @@
+"""A small PX4-like parameter table and the wire encoding of its values.
+
+PX4 sends integer parameters *bytewise*: the int32's four bytes travel in PARAM_VALUE.param_value
+as if they were a float (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, which AUTOPILOT_VERSION
+announces). Floats travel as themselves. On PARAM_SET an INT32-typed value is decoded bytewise;
+a value sent typed REAL32 for an int parameter (a C-cast sender) is rounded instead.
+
+Defaults are PX4's (v1.14 ``commander_params.yaml`` and friends) unless noted.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = ["ParamSpec", "ParamTable", "PX4_PARAMS", "decode_wire_value", "encode_wire_value"]
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name (<= 16 chars), MAV_PARAM_TYPE, default, allowed range."""
+
+    name: str
+    type: int
+    default: float
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    doc: str = ""
+
+
+PX4_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("COM_OF_LOSS_T", REAL32, 1.0, 0.0, 60.0, "offboard loss timeout, s"),
+    ParamSpec(
+        "COM_OBL_RC_ACT", INT32, 0, 0, 7,
+        "offboard loss action: 0 pos,1 alt,2 stab (no RC here: land),3 RTL,4 land,5 hold,"
+        "6 terminate,7 disarm",
+    ),
+    ParamSpec("COM_FAIL_ACT_T", REAL32, 5.0, 0.0, 25.0, "hold before the failsafe action, s"),
+    ParamSpec("COM_DISARM_LAND", REAL32, 2.0, -1.0, 20.0, "auto disarm after landing, s"),
+    ParamSpec("COM_DISARM_PRFLT", REAL32, 10.0, -1.0, 60.0, "auto disarm if no takeoff, s"),
+    ParamSpec("COM_RC_IN_MODE", INT32, 4, 0, 8, "manual control source (4: none; sim has no RC)"),
+    ParamSpec("NAV_DLL_ACT", INT32, 0, 0, 6, "GCS loss action (not simulated)"),
+    ParamSpec("MIS_TAKEOFF_ALT", REAL32, 2.5, 0.0, 100.0, "takeoff altitude above home, m"),
+    ParamSpec("MPC_TKO_SPEED", REAL32, 1.5, 0.1, 5.0, "takeoff climb rate, m/s"),
+    ParamSpec("MPC_LAND_SPEED", REAL32, 0.7, 0.1, 3.0, "landing descent rate, m/s"),
+    ParamSpec("MPC_XY_VEL_MAX", REAL32, 12.0, 0.0, 20.0, "horizontal speed limit, m/s"),
+    ParamSpec("MPC_XY_CRUISE", REAL32, 5.0, 0.0, 20.0, "horizontal speed in auto modes, m/s"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", REAL32, 3.0, 0.5, 8.0, "climb rate limit, m/s"),
+    ParamSpec("MPC_Z_VEL_MAX_DN", REAL32, 1.5, 0.5, 4.0, "descent rate limit, m/s"),
+    ParamSpec("MPC_XY_P", REAL32, 0.95, 0.0, 2.0, "horizontal position gain, 1/s"),
+    ParamSpec("MPC_Z_P", REAL32, 1.0, 0.0, 1.5, "vertical position gain, 1/s"),
+    ParamSpec("MPC_YAWRAUTO_MAX", REAL32, 45.0, 0.0, 360.0, "auto yaw rate limit, deg/s"),
+    ParamSpec("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "RTL altitude above home, m"),
+    ParamSpec("BAT_LOW_THR", REAL32, 0.15, 0.12, 0.5, "low battery threshold, 0..1"),
+    ParamSpec("BAT_CRIT_THR", REAL32, 0.07, 0.05, 0.25, "critical battery threshold, 0..1"),
+    ParamSpec("BAT_EMERGEN_THR", REAL32, 0.05, 0.03, 0.1, "emergency battery threshold, 0..1"),
+    ParamSpec("BAT1_N_CELLS", INT32, 4, 1, 16, "cells in series (sim: fixed at start)"),
+    ParamSpec("BAT1_CAPACITY", REAL32, 5000.0, -1.0, 100000.0, "capacity, mAh (sim: fixed)"),
+    ParamSpec("SYS_AUTOSTART", INT32, 4001, 0, 9999999, "airframe (generic quadcopter)"),
+    ParamSpec("MAV_SYS_ID", INT32, 1, 1, 250, "system id (read-only in the sim)"),
+    ParamSpec("MAV_COMP_ID", INT32, 1, 1, 250, "component id (read-only in the sim)"),
+)
+
+_READ_ONLY = frozenset({"MAV_SYS_ID", "MAV_COMP_ID", "BAT1_N_CELLS", "BAT1_CAPACITY"})
+
+
+def encode_wire_value(value: float, param_type: int) -> float:
+    """The float that carries ``value`` in PARAM_VALUE/PARAM_SET (bytewise for INT32)."""
+    if param_type == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_wire_value(wire: float, wire_type: int, stored_type: int) -> float | None:
+    """The parameter value a PARAM_SET carries, or None if it cannot be decoded."""
+    if not isinstance(wire, float):
+        return None
+    if stored_type == INT32:
+        if wire_type == INT32:
+            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+        if math.isfinite(wire):
+            return float(round(wire))
+        return None
+    return wire if math.isfinite(wire) else None
+
+
+class ParamTable:
+    """The parameters of one simulated vehicle, in a fixed order (the PARAM_VALUE index)."""
+
+    def __init__(self, overrides: dict[str, float] | None = None, system_id: int = 1) -> None:
+        self._specs = {spec.name: spec for spec in PX4_PARAMS}
+        self._order = [spec.name for spec in PX4_PARAMS]
+        self._values = {spec.name: float(spec.default) for spec in PX4_PARAMS}
+        self._values["MAV_SYS_ID"] = float(system_id)
+        for name, value in (overrides or {}).items():
+            if name not in self._specs:
+                raise KeyError(f"unknown parameter {name!r}; known: {', '.join(self._order)}")
+            self._values[name] = self._clamp(self._specs[name], float(value))
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def spec(self, name: str) -> ParamSpec | None:
+        return self._specs.get(name)
+
+    def index(self, name: str) -> int:
+        return self._order.index(name)
+
+    def name_at(self, index: int) -> str | None:
+        return self._order[index] if 0 <= index < len(self._order) else None
+
+    def set(self, name: str, value: float) -> bool:
+        """Set a parameter (clamped to its range). False if unknown or read-only."""
+        spec = self._specs.get(name)
+        if spec is None or name in _READ_ONLY or not math.isfinite(value):
+            return False
+        self._values[name] = self._clamp(spec, value)
+        return True
+
+    @staticmethod
+    def _clamp(spec: ParamSpec, value: float) -> float:
+        value = min(max(value, spec.minimum), spec.maximum)
+        return float(round(value)) if spec.type == INT32 else value
+
+    def param_value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
+        """PARAM_VALUE for ``name`` (which must exist)."""
+        spec = self._specs[name]
+        return mavlink.MAVLink_param_value_message(
+            name.encode("ascii"),
+            encode_wire_value(self._values[name], spec.type),
+            spec.type,
+            len(self._order),
+            self._order.index(name),
+        )

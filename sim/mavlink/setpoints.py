@@ -1,0 +1,97 @@
+"""SET_POSITION_TARGET_LOCAL_NED as PX4's offboard mode reads it, converted to the world frame.
+
+The type_mask bits say what to *ignore*: bits 0-2 position x/y/z, 3-5 velocity, 6-8
+acceleration, 9 "acceleration is force", 10 yaw, 11 yaw rate. Ignored fields become NaN here, so
+a later stage never confuses "ignore" with "zero". Frames: MAV_FRAME_LOCAL_NED (world frame in
+NED) and MAV_FRAME_BODY_NED (velocity and acceleration rotated by the current heading; a body-frame
+position is not supported and is ignored). Anything else is rejected (returns None), as PX4 does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from .frames import heading_from_yaw, ned_to_enu, yaw_from_heading
+
+__all__ = ["Setpoint", "parse_local_ned"]
+
+_POS_BITS = (1, 2, 4)
+_VEL_BITS = (8, 16, 32)
+_ACC_BITS = (64, 128, 256)
+_FORCE_BIT = 512
+_YAW_BIT = 1024
+_YAW_RATE_BIT = 2048
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One offboard set point in the world frame (ENU). NaN = not given.
+
+    Attributes:
+        position: (3,) m.  velocity: (3,) m/s.  accel: (3,) m/s^2.
+        yaw: rad ENU.  yaw_rate: rad/s ENU.  received_s: local time it arrived.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    accel: np.ndarray
+    yaw: float
+    yaw_rate: float
+    received_s: float
+
+    @property
+    def moves(self) -> bool:
+        """True if it sets any position, velocity or acceleration component."""
+        return bool(
+            np.isfinite(self.position).any()
+            or np.isfinite(self.velocity).any()
+            or np.isfinite(self.accel).any()
+        )
+
+
+def _masked(values: tuple[float, float, float], mask: int, bits: tuple[int, int, int]) -> np.ndarray:
+    out = np.array(values, dtype=float)
+    for k, bit in enumerate(bits):
+        if mask & bit or not math.isfinite(out[k]):
+            out[k] = math.nan
+    return out
+
+
+def _rotate_body(v_frd: np.ndarray, yaw_enu: float) -> np.ndarray:
+    """Body (forward, right, down) vector -> NED, for a vehicle heading ``yaw_enu``."""
+    if not np.isfinite(v_frd[:2]).any():
+        return v_frd.copy()
+    f, r = np.nan_to_num(v_frd[:2])
+    h = float(heading_from_yaw(yaw_enu))
+    c, s = math.cos(h), math.sin(h)
+    return np.array([c * f - s * r, s * f + c * r, v_frd[2]])
+
+
+def parse_local_ned(
+    msg: mavlink.MAVLink_set_position_target_local_ned_message, yaw_enu: float, now: float
+) -> Setpoint | None:
+    """The world-frame set point ``msg`` asks for, or None if its frame is not supported."""
+    mask = int(msg.type_mask)
+    frame = int(msg.coordinate_frame)
+    pos = _masked((msg.x, msg.y, msg.z), mask, _POS_BITS)
+    vel = _masked((msg.vx, msg.vy, msg.vz), mask, _VEL_BITS)
+    # A force set point is not an acceleration this model can follow: ignore it.
+    acc_mask = mask | sum(_ACC_BITS) if mask & _FORCE_BIT else mask
+    acc = _masked((msg.afx, msg.afy, msg.afz), acc_mask, _ACC_BITS)
+    if frame == mavlink.MAV_FRAME_BODY_NED:
+        pos = np.full(3, math.nan)
+        vel = _rotate_body(vel, yaw_enu)
+        acc = _rotate_body(acc, yaw_enu)
+    elif frame != mavlink.MAV_FRAME_LOCAL_NED:
+        return None
+    yaw = math.nan if mask & _YAW_BIT or not math.isfinite(msg.yaw) else float(
+        yaw_from_heading(msg.yaw)
+    )
+    yaw_rate = (
+        math.nan if mask & _YAW_RATE_BIT or not math.isfinite(msg.yaw_rate) else -float(msg.yaw_rate)
+    )
+    return Setpoint(ned_to_enu(pos), ned_to_enu(vel), ned_to_enu(acc), yaw, yaw_rate, now)

@@ -1,0 +1,3 @@
+name: broken
+vehicles: [ {id: a, link: "sim://"}
+goals: {points: [[1, 1, 1]]}

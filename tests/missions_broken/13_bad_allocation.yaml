@@ -1,0 +1,3 @@
+vehicles: [{id: a}]
+control: {allocation: greedy}
+goals: {points: [[1, 1, 1]]}

@@ -1,0 +1,2 @@
+vehicles: []
+goals: {points: [[1, 1, 1]]}

@@ -1,0 +1,4 @@
+vehicles:
+  - {id: a, link: "udpin://0.0.0.0:14540", system_id: 1}
+  - {id: b, link: "udpin://0.0.0.0:14540", system_id: 1}
+goals: {points: [[1, 1, 1]]}
