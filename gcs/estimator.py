@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import itertools
 import math
-from collections.abc import Sequence
+import operator
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -70,7 +72,7 @@ class Rejection(enum.IntEnum):
     DUPLICATE = 3  # same stamp as the last accepted sample (within duplicate_tolerance_s)
     OUT_OF_ORDER = 4  # older than the last accepted sample by less than stale_tolerance_s
     STALE = 5  # older than the last accepted by more than stale_tolerance_s, or arrived too late
-    FUTURE = 6  # stamped later than its own arrival by more than future_tolerance_s
+    FUTURE = 6  # stamped after its own arrival by more than the tolerance (a corrupt stamp)
     OUTLIER = 7  # innovation outside the chi-square gate
 
 
@@ -101,7 +103,8 @@ class EstimatorSettings:
     duplicate_tolerance_s: float = 1e-6  # stamps closer than this are the same sample
     stale_tolerance_s: float = 0.1  # older than the last accepted by more: STALE, else OUT_OF_ORDER
     max_age_s: float = 0.5  # arrived later than this after its stamp: STALE
-    future_tolerance_s: float = 0.05  # stamped later than its arrival by more: FUTURE
+    future_tolerance_s: float = 0.05  # stamped after its arrival by more: FUTURE (+ max age on
+    #                                   vehicle clocks, whose offset is learnt from the samples)
     timeout_s: float = 1.0  # no accepted sample for this long: the track ends
     dead_time_s: float = 0.04  # vehicle dead time added to every prediction (Eq. (8) theta)
     lead_s: float = 0.0  # extra prediction lead, s
@@ -110,6 +113,8 @@ class EstimatorSettings:
     clock_window_s: float = 10.0  # "vehicle" clocks: window of the offset's running minimum
 
     def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"estimator.enabled: expected true or false, got {self.enabled!r}")
         choices = {"backend": ("batch", "filterpy"), "model": ("cv", "ca"),
                    "stamp_clock": ("vehicle", "local")}
         for name, allowed in choices.items():
@@ -131,6 +136,9 @@ class EstimatorSettings:
                 raise ValueError(f"estimator.{f.name}: expected > 0, got {value!r}")
             if value < 0:
                 raise ValueError(f"estimator.{f.name}: expected >= 0, got {value!r}")
+        if self.model == "ca" and self.backend != "filterpy":
+            raise ValueError("estimator.model: 'ca' (constant acceleration) needs backend "
+                             "'filterpy'; the batch backend is constant velocity only")
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"estimator.gate_probability: expected in (0, 1), "
                              f"got {self.gate_probability!r}")
@@ -139,6 +147,17 @@ class EstimatorSettings:
         ):
             raise ValueError("estimator.max_consecutive_rejections: expected an integer >= 1, "
                              f"got {self.max_consecutive_rejections!r}")
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, object], where: str = "estimator"
+                     ) -> EstimatorSettings:
+        """Settings from a mission file's section; unknown keys raise ValueError naming them."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {unknown}; expected some of "
+                             f"{sorted(known)}")
+        return cls(**data)  # type: ignore[arg-type]
 
     @property
     def horizon_s(self) -> float:
@@ -304,20 +323,6 @@ class FilterModel:
             q = q + (c * dt**p) * mat
         return q
 
-    def transition_batch(self, dt: np.ndarray) -> np.ndarray:
-        """F for each of M steps dt (M,): (M, n, n)."""
-        f = np.broadcast_to(np.eye(self.n), (dt.shape[0], self.n, self.n))
-        for k, s in enumerate(self.shifts, start=1):
-            f = f + (dt**k)[:, None, None] * s
-        return f
-
-    def process_noise_batch(self, dt: np.ndarray) -> np.ndarray:
-        """Q for each of M steps dt (M,): (M, n, n)."""
-        q = np.zeros((dt.shape[0], self.n, self.n))
-        for p, c, mat in self.q_terms:
-            q = q + (c * dt**p)[:, None, None] * mat
-        return q
-
     def initial_state(self, position: np.ndarray, velocity: np.ndarray | None) -> np.ndarray:
         """x (n,) of a (re)started track: the measured position, measured velocity or 0."""
         x = np.zeros(self.n)
@@ -360,6 +365,11 @@ class StampClock:
         self._latency = settings.link_latency_s
         self._window = settings.clock_window_s
         self._cur_min = self._prev_min = self._cur_start = math.nan
+        # How early a sample may seem before it counts as FUTURE. On a vehicle clock a sample
+        # delivered faster than the fastest so far seems early by up to the jitter (<= max age):
+        # it is genuine and lowers the offset; only a jump beyond that is a corrupt stamp.
+        self.future_limit_s = settings.future_tolerance_s + (
+            settings.max_age_s if self._vehicle else 0.0)
 
     @property
     def offset_s(self) -> float:
@@ -384,9 +394,6 @@ class StampClock:
             self._prev_min, self._cur_min, self._cur_start = self._cur_min, d, received_s
         else:
             self._cur_min = min(self._cur_min, d)
-
-    def reset(self) -> None:
-        self._cur_min = self._prev_min = self._cur_start = math.nan
 
 
 class VehicleTrack:
@@ -439,15 +446,15 @@ class VehicleTrack:
             if ds < 0:
                 return self._reject(Rejection.STALE if -ds > s.stale_tolerance_s
                                     else Rejection.OUT_OF_ORDER)
-            if ds > s.timeout_s:  # silent by its own clock for longer than the timeout
-                self.state = TrackState.ENDED
-                return self._reject(Rejection.ENDED)
         if recv is not None:
             latency = self.clock.latency_of(stamp, recv)
-            if latency < -s.future_tolerance_s:
+            if latency < -self.clock.future_limit_s:
                 return self._reject(Rejection.FUTURE)
             if latency > s.max_age_s:
                 return self._reject(Rejection.STALE)
+        if tracking and ds > s.timeout_s:  # silent by its own clock for longer than the timeout
+            self.state = TrackState.ENDED
+            return self._reject(Rejection.ENDED)
         if not tracking:
             self._start(stamp, z, v, recv)
             return UpdateResult(True, started=True)
@@ -557,7 +564,7 @@ class _FilterpyTracks:
         return np.array([t.is_stale(now_s) for t in self.tracks], dtype=bool)
 
     def update(self, rows: np.ndarray, stamps: np.ndarray, positions: np.ndarray,
-               velocities: np.ndarray, has_velocity: np.ndarray, received: np.ndarray,
+               velocities: np.ndarray | None, has_velocity: np.ndarray, received: np.ndarray,
                has_received: np.ndarray) -> BatchResult:
         return BatchResult.of([
             self.tracks[row].update(stamps[i], positions[i],
@@ -604,6 +611,7 @@ class SwarmEstimator:
         self._rows: dict[str, int] = {}
         self._free: list[int] = []
         self._pending: list[tuple[int, object, object, object, object]] = []
+        self._flush_at = 1024
         self._raw: dict[str, tuple[np.ndarray, np.ndarray | None, float]] = {}
         self._raw_ended: set[str] = set()
         self.no_position = 0  # snapshots without a position (ignored)
@@ -611,23 +619,25 @@ class SwarmEstimator:
 
     def ingest(self, telemetry: VehicleTelemetry) -> None:
         """Queue one snapshot: its stamp, position, velocity and arrival time."""
-        if telemetry.position is None:
+        position = telemetry.position
+        if position is None:
             self.no_position += 1
         elif not self.settings.enabled:
             self._ingest_raw(telemetry)
-        else:
-            self._enqueue(telemetry.vehicle_id, telemetry.stamp_s, telemetry.position,
-                          telemetry.velocity, telemetry.received_s)
+        else:  # the per-message path: kept to a dict lookup and an append
+            row = self._rows.get(telemetry.vehicle_id)
+            if row is None:
+                row = self._new_row(telemetry.vehicle_id)
+            self._pending.append((row, telemetry.stamp_s, position, telemetry.velocity,
+                                  telemetry.received_s))
+            if len(self._pending) >= self._flush_at:
+                self.flush()
 
-    def _enqueue(self, vid: str, stamp: object, position: object, velocity: object,
-                 received: object) -> None:
-        row = self._rows.get(vid)
-        if row is None:
-            row = self._free.pop() if self._free else self._tracks.add()
-            self._rows[vid] = row
-        self._pending.append((row, stamp, position, velocity, received))
-        if len(self._pending) >= 1024 + 8 * len(self._rows):
-            self.flush()
+    def _new_row(self, vid: str) -> int:
+        row = self._free.pop() if self._free else self._tracks.add()
+        self._rows[vid] = row
+        self._flush_at = 1024 + 8 * len(self._rows)
+        return row
 
     def _ingest_raw(self, t: VehicleTelemetry) -> None:
         p = as_vec3(t.position, _MAX_ABS_POSITION_M)
@@ -642,14 +652,23 @@ class SwarmEstimator:
         """Fuse every queued sample; the results come in ingest order."""
         pending, self._pending = self._pending, []
         m = len(pending)
-        rows = np.fromiter((p[0] for p in pending), dtype=np.intp, count=m)
-        has_v = np.fromiter((p[3] is not None for p in pending), dtype=bool, count=m)
-        has_r = np.fromiter((p[4] is not None for p in pending), dtype=bool, count=m)
-        zero3 = (0.0, 0.0, 0.0)
-        return self._tracks.update(
-            rows, _floats([p[1] for p in pending]), _vectors([p[2] for p in pending]),
-            _vectors([zero3 if p[3] is None else p[3] for p in pending]), has_v,
-            _floats([0.0 if p[4] is None else p[4] for p in pending]), has_r)
+        if m == 0:
+            return BatchResult.of([])
+        rows, stamps, positions, velocities, received = zip(*pending, strict=True)
+        # Identity tests mapped in C (tuple.count would compare arrays with ==): the common
+        # cases, no velocity and every arrival time, stay cheap.
+        if all(map(operator.is_, velocities, itertools.repeat(None))):
+            has_v, vel = np.zeros(m, dtype=bool), None
+        else:
+            has_v = np.array([v is not None for v in velocities], dtype=bool)
+            vel = _vectors([(0.0, 0.0, 0.0) if v is None else v for v in velocities])
+        if not any(map(operator.is_, received, itertools.repeat(None))):
+            has_r, recv = np.ones(m, dtype=bool), _floats(received)
+        else:
+            has_r = np.array([t is not None for t in received], dtype=bool)
+            recv = _floats([0.0 if t is None else t for t in received])
+        return self._tracks.update(np.array(rows, dtype=np.intp), _floats(stamps),
+                                   _vectors(positions), vel, has_v, recv, has_r)
 
     def update(self, vehicle_id: str, stamp_s: float, position: object, velocity: object = None,
                received_s: float | None = None) -> UpdateResult:
@@ -657,12 +676,16 @@ class SwarmEstimator:
         :meth:`VehicleTrack.update`; raw mode reports whether the sample was usable."""
         if not self.settings.enabled:
             before = self.malformed
-            self._ingest_raw(VehicleTelemetry(vehicle_id, stamp_s, received_s or 0.0,
-                                              position, velocity))  # type: ignore[arg-type]
+            self._ingest_raw(VehicleTelemetry(  # type: ignore[arg-type]
+                vehicle_id, stamp_s, stamp_s if received_s is None else received_s, position,
+                velocity))
             ok = self.malformed == before
             return UpdateResult(ok, None if ok else Rejection.NON_FINITE)
         self.flush()
-        self._enqueue(vehicle_id, stamp_s, position, velocity, received_s)
+        row = self._rows.get(vehicle_id)
+        if row is None:
+            row = self._new_row(vehicle_id)
+        self._pending.append((row, stamp_s, position, velocity, received_s))
         return self.flush()[0]
 
     def predict(self, ids: Sequence[str], t_s: float, horizon_s: float | None = None,
@@ -738,7 +761,7 @@ class SwarmEstimator:
         return {vid: self._tracks.summary(row, vid) for vid, row in self._rows.items()}
 
 
-def _floats(values: list[object]) -> np.ndarray:
+def _floats(values: Sequence[object]) -> np.ndarray:
     """(M,) floats; what is not a number becomes NaN (and is then rejected as NON_FINITE)."""
     try:
         return np.asarray(values, dtype=float).reshape(len(values))
@@ -747,7 +770,7 @@ def _floats(values: list[object]) -> np.ndarray:
                         ).reshape(len(values))
 
 
-def _vectors(values: list[object]) -> np.ndarray:
+def _vectors(values: Sequence[object]) -> np.ndarray:
     """(M, 3) floats; what is not a 3-vector becomes a NaN row (then rejected as NON_FINITE)."""
     try:
         return np.asarray(values, dtype=float).reshape(len(values), 3)

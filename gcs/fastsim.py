@@ -1,14 +1,21 @@
 """Fast-time simulation of a whole mission: ``gcs simulate``.
 
 A simulated clock, the planner at the mission's control rate, the Eq. (8) vehicle model at
-``dynamics_hz`` (200 Hz or more), no network. The same :class:`~gcs.planner.Planner` and
-:class:`~gcs.tracker.MissionTracker` as the live service. Phases: take-off (vertical climb to the
-formation altitude), the goals in order, landing. Safety figures are taken on the true positions
-at every dynamics step, so nothing between control steps is missed.
+``dynamics_hz`` (200 Hz or more), no network. The same :class:`~gcs.planner.Planner`,
+:class:`~gcs.estimator.SwarmEstimator` and :class:`~gcs.tracker.MissionTracker` as the live
+service. Phases: take-off (vertical climb to the formation altitude), the goals in order, landing.
+
+What the planner sees is what a link would deliver: the true state sampled at the telemetry rate,
+passed through the mission's ``telemetry_faults`` (noise, dropouts, latency, outliers,
+duplicates) and then through the estimator (or raw, with ``estimator.enabled: false``). With no
+faults configured (the default) the telemetry is the truth and the planner is handed it
+directly, which is what the chain would deliver minus the filter's cost. Safety figures are
+taken on the *true* positions at every dynamics step, so nothing between control steps is missed.
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -19,10 +26,12 @@ from typing import Any
 import numpy as np
 
 from gcs.controller import saturate
+from gcs.estimator import SwarmEstimator
 from gcs.metrics import min_separation_series
 from gcs.mission import Mission
 from gcs.planner import Planner
 from gcs.steplog import StepLogWriter
+from gcs.telemetry_faults import FaultInjector
 from gcs.tracker import MissionTracker
 from gcs.vehicle_model import VehicleModel
 
@@ -81,6 +90,46 @@ def start_positions(mission: Mission) -> np.ndarray:
     return np.asarray(out, dtype=float)
 
 
+class _Perception:
+    """Truth -> telemetry faults -> estimator: what the planner is handed, as in the service."""
+
+    def __init__(self, mission: Mission):
+        link = mission.telemetry_link()
+        self.ideal = link.faults.clean
+        self.period = 1.0 / link.rate_hz
+        self.next_sample = 0.0
+        self.injector = FaultInjector(link.faults, np.random.default_rng(link.seed))
+        # Stamps are on the simulated clock, which is also the planner's: a "local" clock.
+        self.estimator = SwarmEstimator(replace(mission.estimator_settings(),
+                                                stamp_clock="local"))
+        self.inbox: list[tuple[float, int, Any]] = []  # (deliver_at, seq, telemetry): a heap
+        self.seq = 0
+
+    def sample(self, t0: float, dt: float, trace: np.ndarray, ids: list[str]) -> None:
+        """Telemetry samples of the dynamics steps after ``t0`` (trace: (S, 2, N, 3))."""
+        if self.ideal:
+            return
+        for k in range(len(trace)):
+            t_k = t0 + (k + 1) * dt
+            if t_k + 1e-9 < self.next_sample:
+                continue
+            self.next_sample += self.period
+            for d in self.injector.apply(t_k, trace[k, 0], trace[k, 1]):
+                heapq.heappush(self.inbox, (d.deliver_at_s, self.seq,
+                                            d.telemetry(ids[d.vehicle])))
+                self.seq += 1
+
+    def positions(self, t: float, ids: list[str], truth: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Positions the planner sees at ``t`` for ``ids``, and which of them are known."""
+        if self.ideal:
+            return truth, np.ones(len(ids), dtype=bool)
+        while self.inbox and self.inbox[0][0] <= t:
+            self.estimator.ingest(heapq.heappop(self.inbox)[2])
+        pred = self.estimator.predict(ids, t)
+        return pred.positions[pred.valid], pred.valid
+
+
 def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
     opts = options or SimOptions()
     cfg = mission.planner_config()
@@ -100,6 +149,7 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
     altitude = floor + mission.formation.altitude
     obstacles, room = cfg.obstacles, cfg.room
     writer = StepLogWriter(opts.log_path, log_header(mission)) if opts.log_path else None
+    perception = _Perception(mission)
     removals = sorted(opts.removals.items())
     goal_changes = sorted(opts.goal_changes.items())
     max_time = opts.max_time_s or (
@@ -164,7 +214,12 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
                     tracker.failure = (f"goal {tracker.goal_index + 1} not reached within "
                                        f"{mission.goals.timeout_s:.0f} s")
                     break
-                plan = planner.step(q, goal, ids)
+                seen, ok = perception.positions(t, ids, q)
+                plan = planner.step(seen, goal, [v for v, k in zip(ids, ok, strict=True) if k])
+                if not ok.all():  # no usable sample yet for some (dropouts): they hold
+                    full = np.zeros_like(q)
+                    full[ok] = plan.velocity
+                    plan = replace(plan, velocity=full, assign=None)
                 u, reallocated, ferr, assign = (plan.velocity, plan.reallocated,
                                                 plan.formation_error, plan.assign)
                 if tracker.check_arrival(q):
@@ -181,10 +236,11 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
             u = saturate(u, cfg.gains.v_max)
             t_step = t
             state, trace = model.advance(state, u, substeps)
+            perception.sample(t, dt, trace, ids)
             t += substeps * dt
             # Safety figures on this control step's positions and on every dynamics step after
             # it, so nothing between control steps is missed.
-            snaps = np.concatenate([q[None], trace])
+            snaps = np.concatenate([q[None], trace[:, 0]])
             d_o, d_w = distances(snaps.reshape(-1, 3))
             sep = min_separation_series(snaps)
             tracker.observe(t_step, ids, q, d_o, d_w, reallocated, ferr, separation=sep)

@@ -7,6 +7,7 @@ metres, got [1, 2]``). Nothing past :func:`load_mission` sees a raw dict.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -202,6 +203,43 @@ class TimeoutsSpec(_Model):
     land_s: PosFloat = 20.0
 
 
+def _build(section: str, factory: Any, values: dict[str, Any]) -> Any:
+    """Build another module's settings object, turning its complaints into field errors."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(factory)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown field {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    try:
+        return factory(**values)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc)
+        raise ValueError(msg.split(": ", 1)[1] if msg.startswith(f"{section}.") else msg) from None
+
+
+@dataclass(frozen=True)
+class TelemetryLink:
+    """How telemetry reaches the planner in simulation: rate, fault settings and their seed."""
+
+    rate_hz: float = 50.0
+    seed: int = 0
+    faults: Any = None  # gcs.telemetry_faults.TelemetryFaults
+
+    @classmethod
+    def from_section(cls, section: dict[str, Any]) -> TelemetryLink:
+        from gcs.telemetry_faults import TelemetryFaults
+
+        values = dict(section)
+        rate = values.pop("rate_hz", 50.0)
+        seed = values.pop("seed", 0)
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1000:
+            raise ValueError(f"rate_hz: expected a number in (0, 1000] Hz, got {rate!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f"seed: expected an integer, got {seed!r}")
+        return cls(float(rate), seed, _build("telemetry_faults", TelemetryFaults, values))
+
+
 class Mission(_Model):
     name: str = "mission"
     vehicles: list[VehicleSpec] | VehicleGrid
@@ -212,9 +250,24 @@ class Mission(_Model):
     goals: GoalsSpec
     control: ControlSpec = ControlSpec()
     timeouts: TimeoutsSpec = TimeoutsSpec()
-    # Sections owned by other modules, validated there (estimator, telemetry faults).
+    # Sections whose fields belong to other modules (gcs.estimator, gcs.telemetry_faults);
+    # validated here at load by building those modules' settings.
     estimator: dict[str, Any] = {}
     telemetry_faults: dict[str, Any] = {}
+
+    @field_validator("estimator")
+    @classmethod
+    def _estimator(cls, v: dict[str, Any]) -> dict[str, Any]:
+        from gcs.estimator import EstimatorSettings
+
+        _build("estimator", EstimatorSettings, v)
+        return v
+
+    @field_validator("telemetry_faults")
+    @classmethod
+    def _faults(cls, v: dict[str, Any]) -> dict[str, Any]:
+        TelemetryLink.from_section(v)
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> Mission:
@@ -277,6 +330,17 @@ class Mission(_Model):
     def flight_goals(self) -> list[np.ndarray]:
         """Goals in flight order, (3,) m ENU each; a goal's z is the altitude flown to it."""
         return self.goals.ordered()
+
+    def estimator_settings(self) -> Any:
+        """The ``estimator`` section as :class:`gcs.estimator.EstimatorSettings`; its track
+        timeout defaults to the mission's vehicle-lost timeout."""
+        from gcs.estimator import EstimatorSettings
+
+        raw = {"timeout_s": self.timeouts.vehicle_lost_s, **self.estimator}
+        return EstimatorSettings(**raw)
+
+    def telemetry_link(self) -> TelemetryLink:
+        return TelemetryLink.from_section(self.telemetry_faults)
 
     def planner_config(self) -> PlannerConfig:
         return PlannerConfig(

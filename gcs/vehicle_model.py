@@ -134,7 +134,8 @@ class VehicleModel:
     ) -> tuple[VehicleState3, np.ndarray]:
         """``steps`` calls of :meth:`step` under one held command, in one call.
 
-        Returns the final state and the positions after each step, (steps, N, 3) m. The same
+        Returns the final state and the positions and velocities after each step,
+        (steps, 2, N, 3): ``trace[:, 0]`` positions (m), ``trace[:, 1]`` velocities (m/s). The same
         arithmetic as :meth:`step`, with the per-call overhead paid once (the fast-time
         simulator's inner loop).
         """
@@ -144,7 +145,7 @@ class VehicleModel:
         x = np.stack([state.position, state.velocity, state.accel]).reshape(3, n * 3)
         d = self._delay
         queue = np.concatenate([state.pending, np.broadcast_to(u, (steps, n, 3))], axis=0)
-        trace = np.empty((steps, n, 3))
+        trace = np.empty((steps, 2, n, 3))
         ad, bd = self._ad, self._bd[:, None]
         floor = self.floor_z
         for k in range(steps):
@@ -157,7 +158,7 @@ class VehicleModel:
                     vz, az = x[1, 2::3], x[2, 2::3]
                     vz[below] = np.maximum(vz[below], 0.0)
                     az[below] = np.maximum(az[below], 0.0)
-            trace[k] = x[0].reshape(n, 3)
+            trace[k] = x[:2].reshape(2, n, 3)
         x = x.reshape(3, n, 3)
         pending = queue[steps:steps + d].copy() if d else state.pending
         return VehicleState3(x[0].copy(), x[1].copy(), x[2].copy(), pending), trace

@@ -89,6 +89,7 @@ def test_frames_match_pymavlink(v1: bool) -> None:
     decoded = ref.parse_buffer(blob)
     for f, m in zip(frames, decoded, strict=True):
         msgid, sysid, compid, seq, payload, raw = f
+        assert msgid == m.get_msgId()
         assert (sysid, compid, seq) == (7, 1, m.get_seq())
         assert bytes(raw) == bytes(m.get_msgbuf())
         # (pymavlink's own get_payload() slices MAVLink 2 frames at 6, a quirk; use the header)

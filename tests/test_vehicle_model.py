@@ -48,7 +48,7 @@ def test_advance_equals_repeated_step() -> None:
         for _ in range(7):
             a = m.step(a, u)
         b, trace = m.advance(b, u, 7)
-        assert np.allclose(trace[-1], b.position)
+        assert np.allclose(trace[-1, 0], b.position) and np.allclose(trace[-1, 1], b.velocity)
     assert np.allclose(a.position, b.position) and np.allclose(a.velocity, b.velocity)
 
 

@@ -1,7 +1,12 @@
 """MAVLink framing: find frames in bytes, check their CRC, count and drop everything else.
 
 This is the receive half of the codec, written for our own transports instead of pymavlink's
-``parse_buffer``. Three things it does differently, on purpose:
+``parse_buffer``. How pymavlink 2.4.50 reports trouble, for comparison: with
+``robust_parsing=True`` a junk prefix comes back as ``MAVLink_bad_data`` ("Bad prefix"), and a
+CRC failure as ``MAVLink_bad_data`` whose reason starts "invalid MAVLink CRC" (without robust
+parsing both raise ``MAVError``); an unknown message id comes back as ``MAVLink_unknown`` with
+no CRC check at all; after a CRC failure it resumes *after* the whole claimed frame, skipping
+any genuine frame inside it. Three things this parser does differently, on purpose:
 
 * **No state leaks between datagrams.** pymavlink keeps a half-read frame in its buffer, so a
   garbage prefix claiming a long length swallows the start of the *next* datagram. A UDP datagram

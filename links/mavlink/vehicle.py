@@ -425,8 +425,8 @@ class MavlinkVehicle(VehicleHandle):
         """Stream zero velocity for ``lead_s`` s, then run ``action`` while streaming on; the
         keep-alive window starts when ``action`` ends."""
         now = self._clock()
-        if self._sp is None:
-            self._sp = (0.0, 0.0, 0.0)
+        # Zero, not the caller's last set point: entering OFFBOARD must not replay a stale one.
+        self._sp = (0.0, 0.0, 0.0)
         self._sp_forced += 1
         try:
             self._send_setpoint(now)

@@ -20,7 +20,10 @@ What the firmware does and this reproduces (``commander.c``, ``supervisor.c``,
 - Auto-arming (the default build): armed from boot; arm/disarm requests are honoured.
 
 The output per tick is a velocity command for Eq. (8) and a motors-on mask. Position goals
-(HL trajectories, position set points) become ``v_goal + k_p (p_goal - p)``.
+(HL trajectories, position set points) become ``v_goal(t + lead) / K + k_p (p_goal(t) - p)``: the
+feed-forward is taken ``lead`` seconds ahead (about the group delay of Eq. (8), 2 xi tau + theta)
+and divided by the model gain K, which keeps a 0.5 m take-off within a few percent of overshoot;
+without that the lagging model overshoots by a third.
 Frames: world ENU (= the Crazyflie world frame), m, m/s, s.
 """
 
@@ -54,7 +57,9 @@ class FlightTiming:
     wdt_level_out_s: float = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
     wdt_shutdown_s: float = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
     estop_watchdog_s: float = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
-    position_gain: float = 2.0
+    position_gain: float = 1.5  # 1/s
+    feedforward_lead_s: float = 0.26  # 2 * 0.64 * 0.17 + 0.04
+    feedforward_gain: float = 1.0 / 1.07  # 1 / K_p of Eq. (8)
     max_speed: float = 10.0  # m/s, sanity clamp of any command
 
 
@@ -110,6 +115,8 @@ class FlightCore:
 
     def emergency_stop(self, i: int) -> None:
         self.locked[i] = True
+        self.armed[i] = False  # the supervisor disarms when it enters its locked state
+        self.motors[i] = False
 
     def feed_estop_watchdog(self, i: int, now: float) -> None:
         self.estop_deadline[i] = now + self.timing.estop_watchdog_s
@@ -141,7 +148,8 @@ class FlightCore:
             self.hl.tell_state(idle, pos[idle], vel[idle])
         flying = np.flatnonzero(fed & ~idle)
         if flying.size:
-            goal_p, goal_v = self.hl.advance(now, flying)
+            goal_p, _ = self.hl.advance(now, flying)
+            _, goal_v = self.hl.evaluate(now + t.feedforward_lead_s, flying)
             self.kind[flying] = Setpoint.POSITION
             self.sp_pos[flying] = goal_p
             self.sp_vel[flying] = goal_v
@@ -158,11 +166,15 @@ class FlightCore:
         self.cut_events += newly_cut
         self.wdt_tripped |= newly_cut
         self.wdt_tripped &= ~(on_ground & ~level)  # landed, and a fresh set point came in
-        self.locked |= now > self.estop_deadline
+        expired = now > self.estop_deadline
+        self.locked |= expired
+        self.armed &= ~expired
 
         cmd = self.sp_vel.copy()
         posn = (self.kind == Setpoint.POSITION)[:, None]
-        cmd = np.where(posn, cmd + t.position_gain * (self.sp_pos - pos), cmd)
+        cmd = np.where(
+            posn, t.feedforward_gain * cmd + t.position_gain * (self.sp_pos - pos), cmd
+        )
         hover = self.kind == Setpoint.HOVER
         cmd[hover, 2] = t.position_gain * (self.sp_pos[hover, 2] - pos[hover, 2])
         cmd[level, :2] = 0.0

@@ -121,10 +121,10 @@ class LogService:
 
     def _parse_ops(self, body: bytes, v2: bool) -> list[tuple[TocEntry, CType]] | int:
         step = 3 if v2 else 2
-        if len(body) % step:
-            return ENOEXEC
         ops: list[tuple[TocEntry, CType]] = []
-        for k in range(0, len(body), step):
+        # Whole ops only: cflib leaves a dangling type byte when a packet fills up and sends
+        # that variable again in the next APPEND packet.
+        for k in range(0, len(body) - step + 1, step):
             fetch = LOG_TYPES.get(body[k] & 0x0F)
             ident = body[k + 1] | (body[k + 2] << 8 if v2 else 0)
             entry = self.toc.by_id(ident)

@@ -25,10 +25,8 @@ __all__ = ["ControlGains", "ControlTargets", "control"]
 
 @dataclass(frozen=True)
 class ControlGains:
-    """Position P gains (1/s) and heading gain (1/s), as PX4's MPC_XY_P / MPC_Z_P."""
+    """Heading P gain (1/s). Position gains are per vehicle (MPC_XY_P, MPC_Z_P) in the targets."""
 
-    xy: float = 0.95
-    z: float = 1.0
     yaw: float = 2.0
 
 
@@ -44,6 +42,7 @@ class ControlTargets:
         yaw_rate: (N,) rad/s ENU.
         max_xy, max_up, max_down: (N,) m/s speed limits (horizontal norm, climb, descent).
         max_yaw_rate: (N,) rad/s.
+        gain_xy, gain_z: (N,) 1/s position gains.
         powered: (N,) bool, motors running.
     """
 
@@ -57,6 +56,8 @@ class ControlTargets:
     max_up: np.ndarray = field(init=False)
     max_down: np.ndarray = field(init=False)
     max_yaw_rate: np.ndarray = field(init=False)
+    gain_xy: np.ndarray = field(init=False)
+    gain_z: np.ndarray = field(init=False)
     powered: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
@@ -70,6 +71,8 @@ class ControlTargets:
         self.max_up = np.full(n, 3.0)
         self.max_down = np.full(n, 1.5)
         self.max_yaw_rate = np.full(n, math.radians(45.0))
+        self.gain_xy = np.full(n, 0.95)
+        self.gain_z = np.full(n, 1.0)
         self.powered = np.zeros(n, dtype=bool)
 
     def set_row(
@@ -86,6 +89,8 @@ class ControlTargets:
         max_down: float,
         max_yaw_rate: float,
         powered: bool,
+        gain_xy: float = 0.95,
+        gain_z: float = 1.0,
     ) -> None:
         """Replace vehicle ``i``'s set points; omitted vectors mean none (NaN / zero)."""
         self.position[i] = np.nan if position is None else position
@@ -97,6 +102,8 @@ class ControlTargets:
         self.max_up[i] = max_up
         self.max_down[i] = max_down
         self.max_yaw_rate[i] = max_yaw_rate
+        self.gain_xy[i] = gain_xy
+        self.gain_z[i] = gain_z
         self.powered[i] = powered
 
 
@@ -115,7 +122,7 @@ def control(
     if acc_set.any():
         targets.velocity[acc_set] += targets.accel[acc_set] * dt
     pos_set = np.isfinite(targets.position)
-    gain = np.array([g.xy, g.xy, g.z])
+    gain = np.stack([targets.gain_xy, targets.gain_xy, targets.gain_z], axis=1)
     error = np.where(pos_set, targets.position - state.position, 0.0)
     vel = targets.velocity + gain * error
     # Limit horizontal speed by norm, vertical by direction.

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["ParamSpec", "ParamTable", "PX4_PARAMS", "decode_wire_value", "encode_wire_value"]
+__all__ = ["PX4_PARAMS", "ParamSpec", "ParamTable", "decode_wire_value", "encode_wire_value"]
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32

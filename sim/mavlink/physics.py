@@ -20,6 +20,7 @@ __all__ = ["BatteryParams", "Plant", "PlantCommand", "PlantState", "battery_volt
 
 FALL_SPEED_M_S = 5.0  # velocity "set point" of an unpowered vehicle: it drops to the floor
 ON_GROUND_TOL_M = 0.02  # within this of the floor a slow vehicle counts as touching it
+ON_GROUND_MAX_VZ = 0.2  # m/s
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ _OCV = np.array([3.3, 3.5, 3.6, 3.7, 3.8, 3.95, 4.1, 4.2])
 def battery_voltage(
     remaining: np.ndarray, current_a: np.ndarray, params: BatteryParams
 ) -> np.ndarray:
-    """Terminal voltage (V) of packs at state of charge ``remaining`` (0..1) drawing ``current_a``."""
+    """Terminal voltage (V) at state of charge ``remaining`` (0..1) drawing ``current_a`` (A)."""
     ocv = np.interp(np.clip(remaining, 0.0, 1.0), _SOC, _OCV) * params.cells
     return np.maximum(ocv - np.asarray(current_a) * params.internal_ohm, 0.0)
 
@@ -137,9 +138,11 @@ class Plant:
 
     def on_ground(self, state: PlantState) -> np.ndarray:
         """(N,) bool: touching the floor and not moving up or down fast."""
-        z = state.model.position[:, 2]
-        vz = state.model.velocity[:, 2]
-        return (z <= self.floor_z + ON_GROUND_TOL_M) & (np.abs(vz) < 0.2)
+        return self.touching(state.model.position[:, 2], state.model.velocity[:, 2])
+
+    def touching(self, z: np.ndarray | float, vz: np.ndarray | float) -> np.ndarray | bool:
+        """Ground contact for heights ``z`` (m ENU) and vertical speeds ``vz`` (m/s)."""
+        return (z <= self.floor_z + ON_GROUND_TOL_M) & (np.abs(vz) < ON_GROUND_MAX_VZ)
 
     def step(self, state: PlantState, command: PlantCommand) -> PlantState:
         """Advance every vehicle by ``dt`` under ``command``. Pure: returns a new state."""

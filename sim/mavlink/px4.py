@@ -13,9 +13,9 @@ import enum
 from pymavlink.dialects.v20 import common as mavlink
 
 __all__ = [
+    "AutoSubMode",
     "MainMode",
     "NavState",
-    "AutoSubMode",
     "base_mode_for",
     "custom_mode_for",
     "nav_state_from_custom",
@@ -125,7 +125,9 @@ def base_mode_for(state: NavState, armed: bool) -> int:
     if state in (NavState.MANUAL, NavState.ACRO):
         flags |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     elif state in (NavState.STAB, NavState.ALTCTL):
-        flags |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        flags |= (
+            mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
     elif state == NavState.POSCTL:
         flags |= (
             mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED

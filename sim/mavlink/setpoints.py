@@ -53,7 +53,9 @@ class Setpoint:
         )
 
 
-def _masked(values: tuple[float, float, float], mask: int, bits: tuple[int, int, int]) -> np.ndarray:
+def _masked(
+    values: tuple[float, float, float], mask: int, bits: tuple[int, int, int]
+) -> np.ndarray:
     out = np.array(values, dtype=float)
     for k, bit in enumerate(bits):
         if mask & bit or not math.isfinite(out[k]):
@@ -88,10 +90,10 @@ def parse_local_ned(
         acc = _rotate_body(acc, yaw_enu)
     elif frame != mavlink.MAV_FRAME_LOCAL_NED:
         return None
-    yaw = math.nan if mask & _YAW_BIT or not math.isfinite(msg.yaw) else float(
-        yaw_from_heading(msg.yaw)
-    )
-    yaw_rate = (
-        math.nan if mask & _YAW_RATE_BIT or not math.isfinite(msg.yaw_rate) else -float(msg.yaw_rate)
-    )
+    yaw = math.nan
+    if not mask & _YAW_BIT and math.isfinite(msg.yaw):
+        yaw = float(yaw_from_heading(msg.yaw))
+    yaw_rate = math.nan
+    if not mask & _YAW_RATE_BIT and math.isfinite(msg.yaw_rate):
+        yaw_rate = -float(msg.yaw_rate)  # NED (clockwise) -> ENU (counter-clockwise)
     return Setpoint(ned_to_enu(pos), ned_to_enu(vel), ned_to_enu(acc), yaw, yaw_rate, now)

@@ -161,7 +161,7 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
 
 
 def _cdeg(heading_rad: float) -> int:
-    return int(round(math.degrees(heading_rad) * 100.0)) % 36000
+    return round(math.degrees(heading_rad) * 100.0) % 36000
 
 
 def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -176,7 +176,9 @@ def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, fl
     )
 
 
-def build(msg_id: int, v: Px4Vehicle, snap: Snapshot, i: int, now: float) -> M.MAVLink_message | None:
+def build(
+    msg_id: int, v: Px4Vehicle, snap: Snapshot, i: int, now: float
+) -> M.MAVLink_message | None:
     """Message ``msg_id`` for vehicle ``v`` (row ``i`` of ``snap``), or None if PX4 would not
     send it now (no position estimate yet) or it is not a message this simulator makes."""
     valid = v.position_valid(now)
@@ -281,9 +283,9 @@ def home_position(v: Px4Vehicle, time_usec: int = 0) -> M.MAVLink_home_position_
     lat, lon, alt = v.origin.to_global(v.home.reshape(1, 3))
     ned = enu_to_ned(v.home)
     return M.MAVLink_home_position_message(
-        int(round(lat[0] * 1e7)),
-        int(round(lon[0] * 1e7)),
-        int(round(alt[0] * 1000.0)),
+        round(lat[0] * 1e7),
+        round(lon[0] * 1e7),
+        round(alt[0] * 1000.0),
         float(ned[0]), float(ned[1]), float(ned[2]),
         [1.0, 0.0, 0.0, 0.0],
         0.0, 0.0, 0.0,

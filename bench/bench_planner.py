@@ -1,0 +1,79 @@
+"""Planner step cost (allocation + forces, Algorithm 1) against the paper's per-step ILP.
+
+    .venv/bin/python bench/bench_planner.py            # N = 7 ... 1000, ILP up to N = 200
+    .venv/bin/python bench/bench_planner.py --ilp-max 500 --steps 200
+
+For each N, a swarm flies an arrow towards a goal that jumps 90 degrees every 40 steps (so the
+allocation really changes); the planner is stepped on the positions of a simple integrator of its
+own commands. Two planners see the same positions in the same run:
+- "lap": ours (linear assignment with hysteresis; bounded neighbourhoods above 64 vehicles);
+- "ilp": the paper's step: Eq. (3) solved as an ILP by HiGHS, all pairs in the formation term.
+Reported: median and p90 step time in ms, and the ILP/LAP ratio of medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from gcs.controller import Gains
+from gcs.planner import Planner, PlannerConfig
+from gcs.shapes import formation
+
+
+def scenario(n: int, seed: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
+    d = 0.6
+    rng = np.random.default_rng(seed)
+    start = formation("arrow", n, 0.0, d) + rng.normal(0, 0.05, (n, 3))
+    start[:, 2] = 1.0
+    scale = max(5.0, 0.6 * np.sqrt(n) * 3)
+    goals = [np.array([scale * np.cos(a), scale * np.sin(a), 1.0]) for a in
+             np.deg2rad([0, 90, 180, 270, 0, 90])]
+    return start, goals
+
+
+def run(planner: Planner, start: np.ndarray, goals: list[np.ndarray], steps: int,
+        dt: float = 0.05) -> list[float]:
+    q = start.copy()
+    times = []
+    for k in range(steps):
+        goal = goals[(k // 40) % len(goals)]
+        t0 = time.perf_counter()
+        plan = planner.step(q, goal)
+        times.append(time.perf_counter() - t0)
+        q = q + dt * plan.velocity
+    return times
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="7,20,50,100,200,500,1000")
+    ap.add_argument("--steps", type=int, default=120)
+    ap.add_argument("--ilp-max", type=int, default=200, help="largest N for the ILP baseline")
+    args = ap.parse_args()
+    print(f"{'N':>5} {'lap median':>11} {'lap p90':>9} {'ilp median':>11} {'ratio':>7}")
+    for n in (int(s) for s in args.sizes.split(",")):
+        start, goals = scenario(n)
+        fast = Planner(PlannerConfig(gains=Gains()))
+        steps = args.steps
+        run(fast, start, goals, 5)  # warm caches (templates)
+        t_fast = run(fast, start, goals, steps)
+        med = statistics.median(t_fast) * 1e3
+        p90 = float(np.percentile(t_fast, 90)) * 1e3
+        line = f"{n:5d} {med:9.3f}ms {p90:7.3f}ms"
+        if n <= args.ilp_max:
+            ilp = Planner(PlannerConfig(gains=Gains(), method="ilp", dense_limit=10**9))
+            ilp_steps = steps if n <= 100 else max(10, steps // 6)
+            t_ilp = run(ilp, start, goals, ilp_steps)
+            imed = statistics.median(t_ilp) * 1e3
+            line += f" {imed:9.3f}ms {imed / med:6.1f}x"
+        else:
+            line += f" {'(skipped)':>11} {'':>7}"
+        print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()

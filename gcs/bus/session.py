@@ -1,0 +1,186 @@
+"""Opening a zenoh session from the service's options, and the QoS each kind of message uses.
+
+Three ways to reach the bus (the CLI maps ``--zenoh-config``, ``--connect``, ``--listen`` here):
+
+(a) nothing given: the embedded default, an in-process peer with multicast scouting off and no
+    listen or connect endpoint; every component of one process shares the session;
+(b) ``config_file``: a zenoh JSON5 configuration file, used as written (TLS, users, ACL, mode);
+(c) ``connect`` / ``listen`` endpoints (``tcp/HOST:7447``, ``tls/HOST:7447``), added to those of the
+    file if there is one.
+
+Multicast scouting is always off unless the configuration file sets
+``scouting/multicast/enabled`` itself: a swarm bus should not join whatever zenoh network happens
+to share the LAN.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+__all__ = [
+    "QOS_COMMAND",
+    "QOS_SETPOINT",
+    "QOS_TELEMETRY",
+    "BusConfigError",
+    "Qos",
+    "SessionOptions",
+    "build_config",
+    "endpoints_arg",
+    "listen_locators",
+    "open_session",
+    "open_session_async",
+]
+
+_MODES = ("peer", "client", "router")
+
+
+class BusConfigError(ValueError):
+    """The bus configuration could not be built; the message names the file or option."""
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """How to open the bus session. Parsed once at the edge (CLI or mission file).
+
+    Attributes:
+        config_file: a zenoh JSON5 configuration file, or None.
+        connect: endpoints to connect to, e.g. ``("tcp/10.0.0.2:7447",)``.
+        listen: endpoints to listen on, e.g. ``("tcp/0.0.0.0:7447",)``.
+        mode: "peer", "client" or "router"; None keeps the file's mode (or peer).
+        overrides: extra ``(key, json5 value)`` pairs inserted last, e.g.
+            ``(("adminspace/enabled", "true"),)``.
+    """
+
+    config_file: Path | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    mode: str | None = None
+    overrides: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def embedded(self) -> bool:
+        return self.config_file is None and not self.connect and not self.listen
+
+
+def _insert(cfg: zenoh.Config, key: str, value: str, where: str) -> None:
+    try:
+        cfg.insert_json5(key, value)
+    except Exception as e:  # zenoh raises ZError / ValueError with a terse message
+        raise BusConfigError(f"{where}: cannot set {key} = {value}: {e}") from None
+
+
+def _endpoints(cfg: zenoh.Config, key: str) -> list[str]:
+    try:
+        raw = json.loads(cfg.get_json(key))
+    except Exception:
+        return []
+    # A file may give one list, or one list per mode ({"peer": [...], "router": [...]}).
+    return list(raw) if isinstance(raw, list) else []
+
+
+def build_config(options: SessionOptions) -> zenoh.Config:
+    """The zenoh configuration for ``options``; raises :class:`BusConfigError`."""
+    where = "bus options"
+    if options.config_file is not None:
+        where = str(options.config_file)
+        try:
+            cfg = zenoh.Config.from_file(str(options.config_file))
+        except Exception as e:
+            raise BusConfigError(f"{where}: not a valid zenoh configuration: {e}") from None
+    else:
+        cfg = zenoh.Config()
+    if options.mode is not None:
+        if options.mode not in _MODES:
+            raise BusConfigError(f"{where}: mode {options.mode!r} is not one of {_MODES}")
+        _insert(cfg, "mode", json.dumps(options.mode), where)
+    if json.loads(cfg.get_json("scouting/multicast/enabled")) is None:
+        _insert(cfg, "scouting/multicast/enabled", "false", where)
+    if options.config_file is None:
+        # Without a file, listen only where asked: the embedded default opens no socket.
+        _insert(cfg, "listen/endpoints", json.dumps(list(options.listen)), where)
+        _insert(cfg, "connect/endpoints", json.dumps(list(options.connect)), where)
+    else:
+        if options.listen:
+            eps = _endpoints(cfg, "listen/endpoints") + list(options.listen)
+            _insert(cfg, "listen/endpoints", json.dumps(eps), where)
+        if options.connect:
+            eps = _endpoints(cfg, "connect/endpoints") + list(options.connect)
+            _insert(cfg, "connect/endpoints", json.dumps(eps), where)
+    for key, value in options.overrides:
+        _insert(cfg, key, value, where)
+    return cfg
+
+
+def open_session(options: SessionOptions | None = None) -> zenoh.Session:
+    """Open a session (blocking while zenoh connects). The caller closes it."""
+    cfg = build_config(options or SessionOptions())
+    try:
+        return zenoh.open(cfg)
+    except Exception as e:
+        raise BusConfigError(f"cannot open zenoh session: {e}") from None
+
+
+async def open_session_async(options: SessionOptions | None = None) -> zenoh.Session:
+    """:func:`open_session` off the event loop's thread."""
+    return await asyncio.to_thread(open_session, options)
+
+
+def listen_locators(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
+    """The locators the session actually listens on (ports resolved), read from its admin
+    space. Needs ``adminspace/enabled: true`` in its configuration; [] otherwise."""
+    zid = str(session.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            info = json.loads(reply.ok.payload.to_string())
+        except (ValueError, UnicodeDecodeError):
+            continue
+        locs = info.get("locators") if isinstance(info, dict) else None
+        if isinstance(locs, list):
+            return [str(x) for x in locs]
+    return []
+
+
+@dataclass(frozen=True)
+class Qos:
+    """Quality of service of one kind of message."""
+
+    congestion_control: zenoh.CongestionControl
+    priority: zenoh.Priority
+    express: bool
+    reliable: bool
+
+    def publisher(self, session: zenoh.Session, key: str) -> zenoh.Publisher:
+        return session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=self.congestion_control,
+            priority=self.priority,
+            express=self.express,
+            reliability=zenoh.Reliability.RELIABLE
+            if self.reliable
+            else zenoh.Reliability.BEST_EFFORT,
+        )
+
+
+# Telemetry and set points are latest-value streams: a stale sample is worthless, so under
+# congestion zenoh drops rather than queues, and express skips batching for latency.
+QOS_TELEMETRY = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA_HIGH, True, False)
+QOS_SETPOINT = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.INTERACTIVE_HIGH, True, False)
+# Commands, goals, land requests, events and status: each one matters, so block and deliver.
+QOS_COMMAND = Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_HIGH, True, True)
+
+
+def endpoints_arg(values: Sequence[str] | None) -> tuple[str, ...]:
+    """Normalise repeated ``--connect``/``--listen`` CLI values (commas allowed)."""
+    out: list[str] = []
+    for v in values or ():
+        out.extend(p.strip() for p in v.split(",") if p.strip())
+    return tuple(out)

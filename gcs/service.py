@@ -1,0 +1,166 @@
+"""``gcs start``: the ground control service, end to end.
+
+1. Simulated vehicles the mission names (``sim://``, or every vehicle with ``--sim``) are started
+   in this process (:mod:`gcs.simhost`) and reached through the real links over loopback UDP,
+   exactly like hardware: no shortcut around the link.
+2. One link per distinct URI (several vehicles may share a port), from the link registry.
+3. The links are put on the zenoh bus (:class:`gcs.bus.link_bridge.LinkBridge`) and the
+   supervisor flies bus handles (:class:`gcs.bus.remote.BusFleet`): in one process on an
+   in-process zenoh session by default, across processes and hosts with ``--connect`` /
+   ``--zenoh-config``. With ``--planner-only`` the links live in other processes (``gcs link``).
+4. The supervisor flies the mission; the live display, the ``--log`` step log, the ``.tlog`` and
+   the ``--summary`` JSON are written as it goes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+from collections import defaultdict
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gcs.clock import LoopClock
+from gcs.fastsim import log_header
+from gcs.mission import Mission, VehicleSpec
+from gcs.steplog import StepLogWriter
+from gcs.supervisor import Status, Supervisor
+from links.base import Link, VehicleHandle
+from links.registry import LinkTarget, default_registry
+
+__all__ = ["ServiceOptions", "open_links", "run_service"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServiceOptions:
+    sim: bool = False  # fly every vehicle on simulated vehicles, whatever its link says
+    summary_path: Path | None = None
+    log_path: Path | None = None
+    tlog_path: Path | None = None
+    bus: Any = None  # gcs.bus.session.BusOptions, or None for the embedded default
+    prefix: str | None = None  # bus key prefix (default swarm/<mission name>)
+    planner_only: bool = False  # links run elsewhere (gcs link); plan over the bus only
+    link_options: dict[str, Any] = field(default_factory=dict)
+    on_status: Callable[[Status], None] | None = None
+    on_event: Callable[[str, str], None] | None = None
+    on_supervisor: Callable[[Supervisor], None] | None = None  # tests: reach the supervisor
+
+
+def is_simulated(spec: VehicleSpec, force_sim: bool) -> bool:
+    return force_sim or spec.link.startswith("sim://")
+
+
+@contextlib.asynccontextmanager
+async def open_links(
+    mission: Mission,
+    *,
+    force_sim: bool = False,
+    tlog: Any = None,
+    link_options: dict[str, Any] | None = None,
+) -> AsyncIterator[tuple[dict[str, VehicleHandle], list[Link]]]:
+    """Start the mission's simulated vehicles (if any), open and start one link per URI, and
+    yield ``(handles by vehicle id, links)``; everything is closed on exit."""
+    from gcs.simhost import SimHost
+
+    vehicles = mission.vehicle_list()
+    registry = default_registry()
+    opts = {"link_loss_timeout_s": mission.timeouts.vehicle_lost_s,
+            "control_rate_hz": max(mission.control.rate_hz, 5.0), **(link_options or {})}
+    async with contextlib.AsyncExitStack() as stack:
+        sim = [v for v in vehicles if is_simulated(v, force_sim)]
+        uris: dict[str, tuple[str, int | None]] = {}
+        if sim:
+            host = await stack.enter_async_context(SimHost(mission, sim, tlog=tlog,
+                                                           link_options=opts))
+            uris.update(host.uris)
+        for v in vehicles:
+            if v.id not in uris:
+                uris[v.id] = (v.link, v.system_id)
+        by_uri: dict[str, list[LinkTarget]] = defaultdict(list)
+        for vid, (uri, sysid) in uris.items():
+            by_uri[uri].append(LinkTarget(vid, sysid))
+        links: list[Link] = list(host.links) if sim else []
+        for uri, targets in by_uri.items():
+            if sim and uri in host.link_uris:
+                continue
+            extra = {"tlog": tlog} if tlog is not None and uri.startswith(
+                ("udp", "tcp", "serial")) and not uri.startswith("udp://") else {}
+            link = registry.open(uri, targets, **_options_for(uri, opts), **extra)
+            await link.start()
+            stack.push_async_callback(link.close)
+            links.append(link)
+        handles: dict[str, VehicleHandle] = {}
+        for link in links:
+            handles.update(link.vehicles())
+        yield {v.id: handles[v.id] for v in vehicles}, links
+
+
+def _options_for(uri: str, opts: dict[str, Any]) -> dict[str, Any]:
+    """Options a link of this scheme understands (the Crazyflie link takes fewer)."""
+    if uri.startswith(("radio://", "udp://")):
+        return {k: v for k, v in opts.items() if k in ("link_loss_timeout_s", "control_rate_hz")}
+    return opts
+
+
+async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, Any]:
+    """Fly ``mission`` and return its summary (also written to ``options.summary_path``)."""
+    from gcs.bus.planner_side import PlannerBus
+    from gcs.bus.session import open_session
+
+    tlog = None
+    if options.tlog_path is not None:
+        from links.mavlink.tlog import TlogWriter
+
+        options.tlog_path.parent.mkdir(parents=True, exist_ok=True)
+        tlog = TlogWriter(options.tlog_path)
+    writer = StepLogWriter(options.log_path, log_header(mission)) if options.log_path else None
+    prefix = options.prefix or f"swarm/{mission.name}"
+    ids = [v.id for v in mission.vehicle_list()]
+    try:
+        async with contextlib.AsyncExitStack() as stack:
+            session = stack.enter_context(open_session(options.bus))
+            if not options.planner_only:
+                from gcs.bus.link_bridge import LinkBridge
+
+                _, links = await stack.enter_async_context(
+                    open_links(mission, force_sim=options.sim, tlog=tlog,
+                               link_options=options.link_options))
+                bridge = LinkBridge(session, links, prefix=prefix)
+                await bridge.start()
+                stack.push_async_callback(bridge.close)
+            planner_bus = PlannerBus(session, prefix=prefix, vehicle_ids=ids)
+            await planner_bus.start()
+            stack.push_async_callback(planner_bus.close)
+
+            def on_status(st: Status) -> None:
+                planner_bus.publish_status(st.as_dict())
+                if options.on_status:
+                    options.on_status(st)
+
+            def on_event(event: str, detail: str) -> None:
+                planner_bus.publish_event(event, detail)
+                if options.on_event:
+                    options.on_event(event, detail)
+
+            sup = Supervisor(mission, planner_bus.handles(), LoopClock(), log_writer=writer,
+                             on_status=on_status, on_event=on_event)
+            planner_bus.on_goal(sup.request_goal)
+            planner_bus.on_land(sup.request_land)
+            planner_bus.status_source(lambda: sup.status.as_dict())
+            if options.on_supervisor:
+                options.on_supervisor(sup)
+            summary = await sup.run()
+    finally:
+        if writer:
+            writer.close()
+        if tlog is not None:
+            tlog.close()
+    if options.summary_path:
+        options.summary_path.parent.mkdir(parents=True, exist_ok=True)
+        options.summary_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary

@@ -1,0 +1,43 @@
+"""Crazyflie CRTP link over cflib: ``radio://`` (Crazyradio) and ``udp://`` (simulation).
+
+:func:`register` adds both schemes to a :class:`~links.registry.LinkRegistry`; the factory takes
+``(uri, targets, **options)`` with exactly one target (one Crazyflie per URI; several Crazyflies
+on one Crazyradio are several URIs, cflib shares the dongle) and the options of
+:class:`~links.crazyflie.options.CrazyflieLinkOptions` (plus ``clock``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from links.crazyflie.link import CrazyflieLink
+from links.crazyflie.options import CrazyflieLinkOptions
+from links.registry import LinkRegistry, LinkTarget
+
+__all__ = ["SCHEMES", "CrazyflieLink", "CrazyflieLinkOptions", "open_crazyflie", "register"]
+
+SCHEMES = ("radio", "udp")
+
+
+def open_crazyflie(uri: str, targets: Sequence[LinkTarget], **options: object) -> CrazyflieLink:
+    """Registry factory: a (not yet started) link to the one Crazyflie at ``uri``."""
+    if len(targets) != 1:
+        raise ValueError(
+            f"a Crazyflie link serves exactly one vehicle per URI, got {len(targets)} targets "
+            f"for {uri!r} (open one link per radio address)"
+        )
+    clock = options.pop("clock", None)
+    opts = CrazyflieLinkOptions.from_options(options)
+    if clock is None:
+        return CrazyflieLink(uri, targets[0], opts)
+    if not callable(clock):
+        raise ValueError(f"option clock: expected a callable returning seconds, got {clock!r}")
+    return CrazyflieLink(uri, targets[0], opts, clock=_as_clock(clock))
+
+
+def _as_clock(clock: object) -> Callable[[], float]:
+    return clock  # type: ignore[return-value]
+
+
+def register(reg: LinkRegistry) -> None:
+    reg.register(SCHEMES, open_crazyflie)

@@ -1,0 +1,33 @@
+"""Simulated PX4 multicopters speaking MAVLink 2 over UDP, flying the paper's Eq. (8) model.
+
+Layers, innermost first (each usable and testable alone):
+
+- :mod:`.physics` — the plant: Eq. (8) via ``gcs.vehicle_model``, heading, battery (pure).
+- :mod:`.control` — PX4-style position/velocity controller, vectorized over vehicles (pure).
+- :mod:`.vehicle` — one vehicle's commander/navigator: MAVLink message + time -> messages.
+- :mod:`.telemetry` — PX4's telemetry messages built from the plant state.
+- :mod:`.core` — :class:`SwarmCore`: all of the above for N vehicles, driven by explicit times.
+- :mod:`.swarm` — :class:`SimSwarm`: the core on asyncio UDP sockets and a clock.
+- :mod:`.cli` — ``gcs sim``: :func:`run_sim`, :func:`main`.
+
+World frame: ENU metres, shared by all vehicles; the wire is NED (converted in :mod:`.frames`).
+"""
+
+from .cli import SimOptions, add_sim_arguments, main, run_sim
+from .core import SwarmCore
+from .frames import GeoOrigin
+from .swarm import Endpoint, MonotonicClock, SimSwarm
+from .vehicle import Px4Vehicle
+
+__all__ = [
+    "Endpoint",
+    "GeoOrigin",
+    "MonotonicClock",
+    "Px4Vehicle",
+    "SimOptions",
+    "SimSwarm",
+    "SwarmCore",
+    "add_sim_arguments",
+    "main",
+    "run_sim",
+]

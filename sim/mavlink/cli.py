@@ -1,0 +1,176 @@
+"""``gcs sim``: run simulated PX4 multicopters until Ctrl-C.
+
+The lead wires this into the ``gcs`` CLI with :func:`add_sim_arguments` (on a subparser) and
+:func:`run_sim` (on the parsed options); :func:`main` is the same thing standalone
+(``python -m sim.mavlink --vehicles 5``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TextIO
+
+import numpy as np
+
+from .swarm import SimSwarm
+
+__all__ = ["SimOptions", "add_sim_arguments", "grid_positions", "main", "run_sim"]
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Parsed ``gcs sim`` options. Positions are (N, 3) m world ENU, or None for a grid."""
+
+    vehicles: int = 1
+    positions: tuple[tuple[float, float, float], ...] | None = None
+    spacing: float = 1.0
+    first_system_id: int = 1
+    gcs_host: str = "127.0.0.1"
+    gcs_port: int = 14540
+    local_host: str = "127.0.0.1"
+    local_port: int = 14580
+    shared_port: bool = False
+    telemetry_hz: float = 50.0
+    params: tuple[tuple[str, float], ...] = ()
+
+    @classmethod
+    def from_namespace(cls, ns: argparse.Namespace) -> SimOptions:
+        positions = tuple(tuple(p) for p in ns.position) if ns.position else None
+        vehicles = len(positions) if positions else ns.vehicles
+        return cls(
+            vehicles=vehicles, positions=positions, spacing=ns.spacing,
+            first_system_id=ns.first_system_id, gcs_host=ns.gcs_host, gcs_port=ns.gcs_port,
+            local_host=ns.bind, local_port=ns.local_port, shared_port=ns.shared_port,
+            telemetry_hz=ns.telemetry_hz, params=tuple(ns.param or ()),
+        )
+
+    def start_positions(self) -> np.ndarray:
+        if self.positions is not None:
+            return np.array(self.positions, dtype=float).reshape(-1, 3)
+        return grid_positions(self.vehicles, self.spacing)
+
+
+def grid_positions(n: int, spacing: float) -> np.ndarray:
+    """``n`` start positions on the floor, a square-ish grid ``spacing`` m apart, from (0, 0)."""
+    cols = max(1, math.ceil(math.sqrt(n)))
+    k = np.arange(n)
+    return np.stack([(k % cols) * spacing, (k // cols) * spacing, np.zeros(n)], axis=1)
+
+
+def _position(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,z in metres (ENU), got {text!r}") from None
+    return (x, y, z)
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return (name.strip().upper(), float(value))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 250:
+        raise argparse.ArgumentTypeError(f"expected 1..250, got {value}")
+    return value
+
+
+def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``gcs sim`` options to ``parser`` (a subparser or a fresh one)."""
+    parser.add_argument("--vehicles", "-n", type=_positive_int, default=1,
+                        help="number of vehicles (ignored when --position is given)")
+    parser.add_argument("--position", action="append", type=_position, metavar="X,Y,Z",
+                        help="start position of one vehicle, m world ENU (repeat per vehicle)")
+    parser.add_argument("--spacing", type=float, default=1.0,
+                        help="grid spacing of default start positions, m")
+    parser.add_argument("--first-system-id", type=_positive_int, default=1)
+    parser.add_argument("--gcs-host", default="127.0.0.1", help="where telemetry goes first")
+    parser.add_argument("--gcs-port", type=int, default=14540,
+                        help="GCS UDP port of vehicle 0 (vehicle i: +i; 0: wait to be contacted)")
+    parser.add_argument("--bind", default="127.0.0.1", help="local address to listen on")
+    parser.add_argument("--local-port", type=int, default=14580,
+                        help="local UDP port of vehicle 0 (vehicle i: +i; 0: OS-assigned)")
+    parser.add_argument("--shared-port", action="store_true",
+                        help="all vehicles on one local port and one GCS port")
+    parser.add_argument("--telemetry-hz", type=float, default=50.0,
+                        help="LOCAL_POSITION_NED and ATTITUDE rate, Hz")
+    parser.add_argument("--param", action="append", type=_param, metavar="NAME=VALUE",
+                        help="PX4 parameter for every vehicle, e.g. COM_OF_LOSS_T=1.0")
+    return parser
+
+
+def _build_swarm(opts: SimOptions) -> SimSwarm:
+    positions = opts.start_positions()
+    ids = [opts.first_system_id + k for k in range(positions.shape[0])]
+    return SimSwarm(
+        positions, ids, gcs_host=opts.gcs_host, gcs_base_port=opts.gcs_port,
+        local_host=opts.local_host, local_base_port=opts.local_port,
+        shared_port=opts.shared_port, telemetry_hz=opts.telemetry_hz, params=dict(opts.params),
+    )
+
+
+async def run_sim(
+    args: argparse.Namespace | SimOptions,
+    *,
+    stop: asyncio.Event | None = None,
+    out: TextIO | None = None,
+) -> int:
+    """Run the swarm, print its endpoints, stop on SIGINT/SIGTERM (or ``stop``). Returns 0."""
+    opts = args if isinstance(args, SimOptions) else SimOptions.from_namespace(args)
+    out = out or sys.stdout
+    stop = stop or asyncio.Event()
+    loop = asyncio.get_running_loop()
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(sig, stop.set)
+            installed.append(sig)
+    swarm = _build_swarm(opts)
+    try:
+        await swarm.start()
+        positions = swarm.true_positions()
+        print(f"{len(positions)} simulated PX4 multicopter(s); Ctrl-C stops.", file=out)
+        print("sysid  local port  start ENU (m)          GCS link URI", file=out)
+        for ep, p in zip(swarm.endpoints(), positions, strict=True):
+            where = f"{p[0]:6.2f} {p[1]:6.2f} {p[2]:5.2f}"
+            print(f"{ep.system_id:5d}  {ep.local_port:10d}  {where:21s}  {ep.uri}", file=out)
+        out.flush()
+        await stop.wait()
+    finally:
+        await swarm.close()
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+    print("simulation stopped", file=out)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Standalone entry point: parse ``argv`` and run until Ctrl-C."""
+    parser = add_sim_arguments(
+        argparse.ArgumentParser(prog="gcs sim", description="Simulated PX4 multicopters")
+    )
+    ns = parser.parse_args(argv)
+    try:
+        return asyncio.run(run_sim(ns))
+    except OSError as exc:
+        print(f"gcs sim: cannot open the UDP ports: {exc}", file=sys.stderr)
+        return 1
+    except (KeyError, ValueError) as exc:
+        print(f"gcs sim: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0

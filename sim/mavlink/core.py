@@ -1,0 +1,219 @@
+"""The whole simulated swarm without any I/O: plant, controller, vehicles, telemetry schedule.
+
+:class:`SwarmCore` is driven by explicit times (seconds on any monotonic clock):
+``receive(i, msg, now)`` hands vehicle ``i`` one decoded message and returns its replies;
+``advance(now)`` steps the physics up to ``now`` at the fixed physics rate (vectorized over all
+vehicles), runs every vehicle's periodic logic, and returns the telemetry that is due, as
+``(vehicle index, message)`` pairs. Tests drive it with made-up times; :class:`SimSwarm` drives
+it from a clock and wires it to UDP sockets.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.vehicle_model import ModelParams
+
+from .control import ControlGains, ControlTargets, control
+from .frames import GeoOrigin
+from .params import ParamTable
+from .physics import BatteryParams, Plant, PlantState
+from .telemetry import DEFAULT_RATES_HZ, STREAM_IDS, Snapshot, build, snapshot
+from .vehicle import Px4Vehicle, Truth
+
+__all__ = ["CoreCounters", "SwarmCore"]
+
+_STREAM_INDEX = {msg_id: k for k, msg_id in enumerate(STREAM_IDS)}
+MIN_INTERVAL_S = 0.001
+
+
+@dataclass
+class CoreCounters:
+    """Physics steps taken, and simulated time skipped because the caller fell behind (s)."""
+
+    physics_steps: int = 0
+    skipped_s: float = 0.0
+
+
+class SwarmCore:
+    """N simulated PX4 multicopters sharing one plant and one world frame (ENU)."""
+
+    def __init__(
+        self,
+        positions: np.ndarray,
+        system_ids: Sequence[int] | None = None,
+        *,
+        start_s: float = 0.0,
+        physics_hz: float = 200.0,
+        telemetry_hz: float = 50.0,
+        logic_hz: float = 50.0,
+        origin: GeoOrigin | None = None,
+        params: Mapping[str, float] | None = None,
+        floor_z: float = 0.0,
+        position_ready_s: float = 1.0,
+        battery: BatteryParams | None = None,
+        charge: float | Sequence[float] = 1.0,
+        yaw: Sequence[float] | None = None,
+        model_params: ModelParams | None = None,
+        max_catchup_s: float = 0.25,
+    ) -> None:
+        pos = np.array(positions, dtype=float).reshape(-1, 3)
+        n = pos.shape[0]
+        ids = list(range(1, n + 1)) if system_ids is None else [int(s) for s in system_ids]
+        if len(ids) != n or len(set(ids)) != n or not all(1 <= s <= 255 for s in ids):
+            raise ValueError(f"need {n} distinct system ids in 1..255, got {ids}")
+        if not (physics_hz > 0 and telemetry_hz > 0 and logic_hz > 0):
+            raise ValueError("physics_hz, telemetry_hz and logic_hz must be positive")
+        self.n = n
+        self.system_ids = ids
+        self.origin = origin or GeoOrigin()
+        self.boot_s = start_s
+        self.plant = Plant(1.0 / physics_hz, floor_z=floor_z, model_params=model_params,
+                           battery=battery)
+        self.state: PlantState = self.plant.initial(pos, yaw=yaw, charge=np.asarray(charge))
+        self.targets = ControlTargets(n)
+        self.gains = ControlGains()
+        self.counters = CoreCounters()
+        self._t_phys = start_s
+        self._max_steps = max(1, int(max_catchup_s * physics_hz))
+        self._logic_period = 1.0 / logic_hz
+        self._next_logic = start_s
+        self.vehicles = [
+            Px4Vehicle(
+                i, sid,
+                targets=self.targets, streams=self,
+                params=ParamTable(dict(params or {}), system_id=sid),
+                origin=self.origin, home=self.state.position[i], boot_s=start_s,
+                position_ready_s=position_ready_s,
+            )
+            for i, sid in enumerate(ids)
+        ]
+        self._index = {sid: i for i, sid in enumerate(ids)}
+        rates = dict(DEFAULT_RATES_HZ)
+        rates[mavlink.MAVLINK_MSG_ID_ATTITUDE] = telemetry_hz
+        rates[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = telemetry_hz
+        default = np.array([1.0 / r if r > 0 else math.inf for r in (rates[m] for m in STREAM_IDS)])
+        self._default_interval = default
+        self._interval = np.tile(default, (n, 1))
+        # Spread vehicles over each period so their messages do not all leave in one burst.
+        phase = (np.arange(n) / max(n, 1))[:, None]
+        finite = np.isfinite(self._interval)
+        self._next_due = np.full((n, len(STREAM_IDS)), math.inf)
+        self._next_due[finite] = start_s + (np.where(finite, self._interval, 0.0) * phase)[finite]
+
+    # ----------------------------------------------------------------- lookups
+
+    def index_of(self, system_id: int) -> int:
+        """Row of the vehicle with ``system_id``; KeyError if there is none."""
+        return self._index[system_id]
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N, 3) true positions, m, world ENU (a copy)."""
+        return self.state.position.copy()
+
+    def truth(self, i: int) -> Truth:
+        """Vehicle ``i`` as the plant has it now."""
+        s = self.state
+        z, vz = s.position[i, 2], s.velocity[i, 2]
+        return Truth(
+            position=s.position[i].copy(),
+            velocity=s.velocity[i].copy(),
+            yaw=float(s.yaw[i]),
+            on_ground=bool(self.plant.touching(z, vz)),
+            remaining=float(s.charge_ah[i] / self.plant.battery.capacity_ah),
+        )
+
+    # ----------------------------------------------------------------- driving
+
+    def receive(
+        self, i: int, msg: mavlink.MAVLink_message, now: float
+    ) -> list[mavlink.MAVLink_message]:
+        """Vehicle ``i``'s replies to ``msg`` arriving at ``now``."""
+        return self.vehicles[i].handle(msg, now, self.truth(i))
+
+    def advance(self, now: float) -> list[tuple[int, mavlink.MAVLink_message]]:
+        """Step physics to ``now``, run the vehicles' logic, return the telemetry due."""
+        dt = self.plant.dt
+        steps = int((now - self._t_phys) / dt + 1e-9)
+        if steps > self._max_steps:
+            skipped = steps - self._max_steps
+            self.counters.skipped_s += skipped * dt
+            self._t_phys += skipped * dt
+            steps = self._max_steps
+        for _ in range(steps):
+            command = control(self.targets, self.state, dt, self.gains)
+            self.state = self.plant.step(self.state, command)
+        self._t_phys += steps * dt
+        self.counters.physics_steps += steps
+        out: list[tuple[int, mavlink.MAVLink_message]] = []
+        if now >= self._next_logic:
+            for i, vehicle in enumerate(self.vehicles):
+                out.extend((i, m) for m in vehicle.update(now, self.truth(i)))
+            self._next_logic += self._logic_period
+            if self._next_logic <= now:
+                self._next_logic = now + self._logic_period
+        due = self._next_due <= now
+        if due.any():
+            snap = self._snapshot(now)
+            rows, cols = np.nonzero(due)
+            for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
+                msg = build(STREAM_IDS[k], self.vehicles[i], snap, i, now)
+                if msg is not None:
+                    out.append((i, msg))
+            interval = self._interval[rows, cols]
+            nxt = self._next_due[rows, cols] + interval
+            late = nxt <= now
+            nxt[late] = now + interval[late]
+            self._next_due[rows, cols] = nxt
+        return out
+
+    def _snapshot(self, now: float) -> Snapshot:
+        return snapshot(self.plant, self.state, self.origin, self.boot_s, now)
+
+    # ----------------------------------------------------------------- StreamControl
+
+    def set_message_interval(self, index: int, msg_id: int, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 stops, 0 restores the default, else microseconds."""
+        k = _STREAM_INDEX.get(msg_id)
+        if k is None or not math.isfinite(interval_us):
+            return False
+        if interval_us < 0:
+            interval = math.inf
+        elif interval_us == 0:
+            interval = float(self._default_interval[k])
+        else:
+            interval = max(interval_us * 1e-6, MIN_INTERVAL_S)
+        self._interval[index, k] = interval
+        if math.isfinite(interval):
+            self._next_due[index, k] = min(self._next_due[index, k], self._t_phys + interval)
+        else:
+            self._next_due[index, k] = math.inf
+        return True
+
+    def message_interval_us(self, index: int, msg_id: int) -> int | None:
+        """Current interval of a streamable message (-1 = off), None if it cannot stream."""
+        k = _STREAM_INDEX.get(msg_id)
+        if k is None:
+            return None
+        interval = float(self._interval[index, k])
+        return -1 if not math.isfinite(interval) else round(interval * 1e6)
+
+    def build_message(self, index: int, msg_id: int, now: float) -> mavlink.MAVLink_message | None:
+        """One message now (MAV_CMD_REQUEST_MESSAGE), or None if not available."""
+        return build(msg_id, self.vehicles[index], self._snapshot(now), index, now)
+
+    # ----------------------------------------------------------------- test hooks
+
+    def set_battery(self, i: int, fraction: float) -> None:
+        """Set vehicle ``i``'s state of charge (0..1)."""
+        self.state = self.plant.with_charge(self.state, i, fraction)
+
+    def set_position_lost(self, i: int, lost: bool) -> None:
+        """Make vehicle ``i``'s position estimate (in)valid."""
+        self.vehicles[i].set_position_lost(lost)

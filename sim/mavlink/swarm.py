@@ -1,0 +1,345 @@
+"""Simulated PX4 multicopters on UDP: :class:`SimSwarm` wraps :class:`SwarmCore` in asyncio.
+
+Ports follow PX4's multi-vehicle SITL convention: vehicle i (0-based) listens on local UDP
+``local_base_port + i`` (14580 + i) and sends to the ground station at
+``gcs_host:gcs_base_port + i`` (127.0.0.1:14540 + i). With ``shared_port=True`` all vehicles use
+one local port and one GCS port and are told apart by system id (1..N by default). Like PX4, a
+vehicle replies to wherever the ground station last sent from; before it has heard anything it
+sends to the configured GCS address. Port 0 means "let the OS choose" for the local side, and
+"none configured" for the GCS side (the vehicle then stays quiet until contacted).
+
+Frames from one socket in one tick go out batched into datagrams of at most ~1.4 kB, as PX4's
+MAVLink module batches its send buffer. Garbage datagrams are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, cast
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from .codec import Encoder, FrameParser
+from .core import SwarmCore
+from .vehicle import Px4Vehicle
+
+__all__ = ["Clock", "Endpoint", "MonotonicClock", "SimSwarm", "SwarmCounters", "port_plan"]
+
+log = logging.getLogger(__name__)
+MAX_DATAGRAM = 1400
+
+
+class Clock(Protocol):
+    """Time source: ``now()`` in seconds (monotonic), ``sleep_until(t)`` waits until then."""
+
+    def now(self) -> float: ...
+
+    async def sleep_until(self, t: float) -> None: ...
+
+
+class MonotonicClock:
+    """The real clock: ``time.monotonic`` and ``asyncio.sleep``."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep_until(self, t: float) -> None:
+        await asyncio.sleep(max(0.0, t - time.monotonic()))
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """How to reach one simulated vehicle.
+
+    ``uri`` is what a ground-station link should use: ``udpin://host:port`` when the vehicle sends
+    to a configured GCS port, ``udpout://host:port`` (the vehicle's own port) when it waits to be
+    contacted.
+    """
+
+    system_id: int
+    local_host: str
+    local_port: int
+    gcs_host: str
+    gcs_port: int
+    uri: str
+
+
+@dataclass
+class SwarmCounters:
+    datagrams_in: int = 0
+    datagrams_out: int = 0
+    dropped_silenced: int = 0
+    dropped_no_remote: int = 0
+    send_errors: int = 0
+    handler_errors: int = 0
+    tick_errors: int = 0
+
+
+def port_plan(
+    n: int, gcs_base_port: int, local_base_port: int, shared_port: bool
+) -> tuple[list[int], list[int]]:
+    """(GCS ports, local ports), one per socket, by PX4's multi-vehicle SITL convention.
+
+    Per-vehicle: vehicle i gets ``gcs_base_port + i`` and ``local_base_port + i``; shared: one
+    of each. A base of 0 stays 0 for every socket (local: OS-assigned; GCS: none configured).
+    """
+    sockets = 1 if shared_port else n
+    gcs = [gcs_base_port + k if gcs_base_port else 0 for k in range(sockets)]
+    local = [local_base_port + k if local_base_port else 0 for k in range(sockets)]
+    return gcs, local
+
+
+class _Socket(asyncio.DatagramProtocol):
+    """One bound UDP socket and the vehicles (rows) behind it."""
+
+    def __init__(self, swarm: SimSwarm, rows: list[int], remote: tuple[str, int] | None) -> None:
+        self.swarm = swarm
+        self.rows = rows
+        self.remote = remote
+        self.parser = FrameParser()
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        try:
+            self.swarm._on_datagram(self, data, addr)
+        except Exception:  # a bug must not take the simulator down; count it and go on
+            self.swarm.counters.handler_errors += 1
+            log.exception("error handling a datagram from %s", addr)
+
+    def error_received(self, exc: Exception) -> None:
+        self.swarm.counters.send_errors += 1
+
+    @property
+    def local_port(self) -> int:
+        assert self.transport is not None
+        return int(self.transport.get_extra_info("sockname")[1])
+
+
+class SimSwarm:
+    """N simulated PX4 multicopters, each speaking MAVLink 2 over UDP, in one asyncio task.
+
+    ``positions`` are start positions, (N, 3) m world ENU. LOCAL_POSITION_NED is that same world
+    frame in NED, so all vehicles share one origin. ``core_options`` go to :class:`SwarmCore`
+    (``params``, ``position_ready_s``, ``charge``, ``origin``, ``floor_z``, ...).
+    """
+
+    def __init__(
+        self,
+        positions: np.ndarray | Sequence[Sequence[float]],
+        system_ids: Sequence[int] | None = None,
+        *,
+        gcs_host: str = "127.0.0.1",
+        gcs_base_port: int = 14540,
+        gcs_ports: Sequence[int] | None = None,
+        local_host: str = "127.0.0.1",
+        local_base_port: int = 14580,
+        shared_port: bool = False,
+        telemetry_hz: float = 50.0,
+        physics_hz: float = 200.0,
+        tick_hz: float | None = None,
+        clock: Clock | None = None,
+        **core_options: Any,
+    ) -> None:
+        self.clock: Clock = clock or MonotonicClock()
+        self.core = SwarmCore(
+            positions, system_ids, start_s=self.clock.now(), physics_hz=physics_hz,
+            telemetry_hz=telemetry_hz, **core_options,
+        )
+        n = self.core.n
+        if gcs_ports is not None and len(gcs_ports) != (1 if shared_port else n):
+            raise ValueError("gcs_ports needs one port per vehicle (one in shared mode)")
+        self.gcs_host = gcs_host
+        self.local_host = local_host
+        self.shared_port = shared_port
+        planned_gcs, self._local_ports = port_plan(n, gcs_base_port, local_base_port, shared_port)
+        self._gcs_ports = list(gcs_ports) if gcs_ports is not None else planned_gcs
+        self._tick = 1.0 / (tick_hz or physics_hz)
+        self.counters = SwarmCounters()
+        self._encoders = [Encoder(sid) for sid in self.core.system_ids]
+        self._silent = np.zeros(n, dtype=bool)
+        self._sockets: list[_Socket] = []
+        self._socket_of: list[_Socket] = []
+        self._task: asyncio.Task[None] | None = None
+
+    # ----------------------------------------------------------------- lifecycle
+
+    async def start(self) -> None:
+        """Bind the sockets and start simulating."""
+        if self._task is not None:
+            return
+        loop = asyncio.get_running_loop()
+        n = self.core.n
+        groups = [list(range(n))] if self.shared_port else [[i] for i in range(n)]
+        try:
+            for k, rows in enumerate(groups):
+                gcs_port = self._gcs_ports[k]
+                remote = (self.gcs_host, gcs_port) if gcs_port else None
+                _, proto = await loop.create_datagram_endpoint(
+                    lambda rows=rows, remote=remote: _Socket(self, rows, remote),
+                    local_addr=(self.local_host, self._local_ports[k]),
+                )
+                self._sockets.append(proto)
+        except BaseException:
+            self._close_sockets()
+            raise
+        self._socket_of = [s for s in self._sockets for _ in s.rows]
+        self._task = asyncio.create_task(self._run(), name="sim-px4-swarm")
+
+    async def close(self) -> None:
+        """Stop simulating and close every socket. Idempotent."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._close_sockets()
+
+    def _close_sockets(self) -> None:
+        for sock in self._sockets:
+            if sock.transport is not None:
+                sock.transport.close()
+        self._sockets.clear()
+
+    async def __aenter__(self) -> SimSwarm:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ----------------------------------------------------------------- what tests and CLIs see
+
+    def endpoints(self) -> list[Endpoint]:
+        """For each vehicle: system id, its local port, the GCS address and the URI to use."""
+        if not self._sockets:
+            raise RuntimeError("start() the swarm first")
+        out = []
+        for i, sid in enumerate(self.core.system_ids):
+            k = 0 if self.shared_port else i
+            local_port = self._sockets[k].local_port
+            gcs_port = self._gcs_ports[k]
+            if gcs_port:
+                uri = f"udpin://{self.gcs_host}:{gcs_port}"
+            else:
+                host = "127.0.0.1" if self.local_host in ("0.0.0.0", "") else self.local_host
+                uri = f"udpout://{host}:{local_port}"
+            out.append(Endpoint(sid, self.local_host, local_port, self.gcs_host, gcs_port, uri))
+        return out
+
+    def vehicle(self, system_id: int) -> Px4Vehicle:
+        return self.core.vehicles[self.core.index_of(system_id)]
+
+    def true_positions(self) -> np.ndarray:
+        """(N, 3) true positions, m, world ENU, in system-id order of construction."""
+        return self.core.positions
+
+    def true_position(self, system_id: int) -> np.ndarray:
+        return self.core.positions[self.core.index_of(system_id)]
+
+    def silence(self, system_id: int, silent: bool = True) -> None:
+        """Stop (or resume) all sending and receiving of one vehicle; it keeps flying."""
+        self._silent[self.core.index_of(system_id)] = silent
+
+    def set_battery(self, system_id: int, fraction: float) -> None:
+        self.core.set_battery(self.core.index_of(system_id), fraction)
+
+    def set_position_lost(self, system_id: int, lost: bool = True) -> None:
+        self.core.set_position_lost(self.core.index_of(system_id), lost)
+
+    def parse_counters(self) -> dict[str, int]:
+        """Totals over all sockets: messages parsed, bad frames, parser resets."""
+        totals = {"messages": 0, "bad_frames": 0, "resets": 0}
+        for sock in self._sockets:
+            c = sock.parser.counters
+            totals["messages"] += c.messages
+            totals["bad_frames"] += c.bad_frames
+            totals["resets"] += c.resets
+        return totals
+
+    # ----------------------------------------------------------------- plumbing
+
+    async def _run(self) -> None:
+        next_t = self.clock.now()
+        while True:
+            now = self.clock.now()
+            try:
+                self._send(self.core.advance(now))
+            except Exception:
+                self.counters.tick_errors += 1
+                log.exception("simulation tick failed")
+            next_t += self._tick
+            if next_t < now:
+                next_t = now + self._tick
+            await self.clock.sleep_until(next_t)
+
+    def _on_datagram(self, sock: _Socket, data: bytes, addr: tuple[str, int]) -> None:
+        self.counters.datagrams_in += 1
+        live = [i for i in sock.rows if not self._silent[i]]
+        if not live:
+            self.counters.dropped_silenced += 1
+            return
+        messages = sock.parser.feed(data)
+        if not messages:
+            return
+        sock.remote = (addr[0], addr[1])
+        now = self.clock.now()
+        replies: list[tuple[int, mavlink.MAVLink_message]] = []
+        for msg in messages:
+            for i in self._route(sock, live, msg):
+                replies.extend((i, r) for r in self.core.receive(i, msg, now))
+        self._send(replies)
+
+    def _route(self, sock: _Socket, live: list[int], msg: mavlink.MAVLink_message) -> list[int]:
+        if not self.shared_port:
+            return live
+        target = getattr(msg, "target_system", 0)
+        if target == 0:
+            return live
+        try:
+            i = self.core.index_of(int(target))
+        except KeyError:
+            return []
+        return [i] if i in live else []
+
+    def _send(self, messages: list[tuple[int, mavlink.MAVLink_message]]) -> None:
+        if not messages:
+            return
+        batches: dict[int, tuple[_Socket, list[bytes]]] = {}
+        for i, msg in messages:
+            if self._silent[i]:
+                self.counters.dropped_silenced += 1
+                continue
+            sock = self._socket_of[i]
+            batches.setdefault(id(sock), (sock, []))[1].append(self._encoders[i].encode(msg))
+        for sock, frames in batches.values():
+            self._flush(sock, frames)
+
+    def _flush(self, sock: _Socket, frames: list[bytes]) -> None:
+        if sock.remote is None or sock.transport is None:
+            self.counters.dropped_no_remote += len(frames)
+            return
+        chunk = bytearray()
+        for frame in frames:
+            if chunk and len(chunk) + len(frame) > MAX_DATAGRAM:
+                self._sendto(sock, bytes(chunk))
+                chunk.clear()
+            chunk += frame
+        if chunk:
+            self._sendto(sock, bytes(chunk))
+
+    def _sendto(self, sock: _Socket, data: bytes) -> None:
+        try:
+            assert sock.transport is not None and sock.remote is not None
+            sock.transport.sendto(data, sock.remote)
+            self.counters.datagrams_out += 1
+        except OSError:
+            self.counters.send_errors += 1
