@@ -28,7 +28,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from gcs.estimator import EstimatorSettings, SwarmEstimator, VehicleTrack
+from gcs.estimator import EstimatorSettings, Rejection, SwarmEstimator, VehicleTrack
 from gcs.estimator_batch import BatchTracks
 from gcs.telemetry_faults import DeliveryQueue, FaultInjector, TelemetryFaults
 from gcs.vehicle_model import VehicleModel
@@ -185,9 +185,10 @@ def step_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.
 
 def fly(settings: EstimatorSettings, faults: TelemetryFaults, commands: Callable,
         horizon_s: float, n: int = 4, seconds: float = 30.0, seed: int = 1
-        ) -> tuple[float, float]:
+        ) -> tuple[float, float, int, int]:
     """RMS error (m) at the planner's steps of (filtered, raw) against the truth at step time +
-    ``horizon_s`` (the raw sample is what a planner without filter would use for it)."""
+    ``horizon_s`` (the raw sample is what a planner without filter would use for it); OUTLIER
+    rejections; outlier deliveries injected (more rejections than that: real motion gated)."""
     rng = np.random.default_rng(seed)
     model = VehicleModel(DT, floor_z=None)
     steps = int(seconds / DT)
@@ -202,12 +203,14 @@ def fly(settings: EstimatorSettings, faults: TelemetryFaults, commands: Callable
     est, raw = SwarmEstimator(settings), SwarmEstimator(replace(settings, enabled=False))
     ahead = round(horizon_s / DT)
     err_f, err_r = [], []
+    injected = 0
     for k in range(steps - ahead):
         tk = k * DT
         if k % 2 == 0:
             queue.push(inj.apply(tk, truth[k]))
         if k % 5 == 0:
             for d in queue.pop_due(tk):
+                injected += d.outlier
                 tel = d.telemetry(ids[d.vehicle])
                 est.ingest(tel)
                 raw.ingest(tel)
@@ -216,7 +219,9 @@ def fly(settings: EstimatorSettings, faults: TelemetryFaults, commands: Callable
                 pr, _ = raw.estimate(ids, tk)
                 err_f.append(np.linalg.norm(pf - truth[k + ahead], axis=1))
                 err_r.append(np.linalg.norm(pr - truth[k + ahead], axis=1))
-    return float(np.sqrt(np.mean(np.square(err_f)))), float(np.sqrt(np.mean(np.square(err_r))))
+    gated = sum(t.rejected[Rejection.OUTLIER] for t in est.tracks.values())
+    return (float(np.sqrt(np.mean(np.square(err_f)))),
+            float(np.sqrt(np.mean(np.square(err_r)))), gated, injected)
 
 
 def rms_table() -> None:
@@ -242,18 +247,20 @@ def rms_table() -> None:
         ("curves", "full, 5% outl", "cv q=0.1", cv, 0.0),
         ("steps", "full (test)", "cv q=0.1", cv, 0.0),
         ("steps", "full (test)", "ca q=1", ca, 0.0),
+        ("steps", "full (test)", "cv q=0.03", replace(cv, accel_spectral_density=0.03), 0.0),
         ("steps", "full (test)", "cv q=0.01", replace(cv, accel_spectral_density=0.01), 0.0),
     ]
     cmds = {"curves": curving_commands, "steps": step_commands}
     print("\nRMS position error at the planner's step times, 4 vehicles, 30 s, seeds 1-3 (cm)")
     print(f"{'flight':<7} {'link':<14} {'filter':<10} {'horizon':>8} {'filtered':>9} "
-          f"{'raw':>7} {'raw/filt':>9}")
+          f"{'raw':>7} {'raw/filt':>9} {'gated/injected outliers':>24}")
     for flight, link, name, s, h in rows:
         res = [fly(s, links[link], cmds[flight], h, seed=seed) for seed in (1, 2, 3)]
         f = float(np.sqrt(np.mean([r[0] ** 2 for r in res])))
         r = float(np.sqrt(np.mean([r[1] ** 2 for r in res])))
+        gated, injected = sum(x[2] for x in res), sum(x[3] for x in res)
         print(f"{flight:<7} {link:<14} {name:<10} {h * 1000:>6.0f}ms {f * 100:>9.2f} "
-              f"{r * 100:>7.2f} {r / f:>9.1f}")
+              f"{r * 100:>7.2f} {r / f:>9.1f} {gated:>15} / {injected}")
 
 
 def main() -> None:

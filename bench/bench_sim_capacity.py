@@ -149,8 +149,9 @@ def measure(n: int, shared: bool, warmup_s: float, window_s: float) -> Result:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--counts", default="1,10,25,50,100,150,200,300,400",
-                        help="swarm sizes to try, comma-separated (stops after the first miss)")
+    parser.add_argument("--counts", default="1,10,25,50,100,150,200,250",
+                        help="swarm sizes, comma-separated, at most 250 (MAVLink system ids);"
+                        " stops after the first miss")
     parser.add_argument("--mode", choices=("per-vehicle", "shared", "both"), default="both")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds before counting")
     parser.add_argument("--window", type=float, default=4.0, help="seconds counted")
@@ -162,7 +163,6 @@ def main(argv: list[str] | None = None) -> int:
     capacity: dict[str, int] = {}
     for shared in modes:
         mode = "shared" if shared else "per-vehicle"
-        missed = 0
         for n in counts:
             r = measure(n, shared, args.warmup, args.window)
             flag = "" if r.median_hz >= THRESHOLD_HZ else "  < 45 Hz"
@@ -171,9 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             if r.median_hz >= THRESHOLD_HZ:
                 capacity[mode] = n
             else:
-                missed += 1
-                if missed >= 1:
-                    break
+                break
     for mode, n in capacity.items():
         print(f"{mode}: largest N with median LOCAL_POSITION_NED >= {THRESHOLD_HZ:.0f} Hz: {n}")
     return 0

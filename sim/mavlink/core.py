@@ -30,6 +30,7 @@ __all__ = ["CoreCounters", "SwarmCore"]
 
 _STREAM_INDEX = {msg_id: k for k, msg_id in enumerate(STREAM_IDS)}
 MIN_INTERVAL_S = 0.001
+MAX_SYSTEM_ID = 254  # 255 is the usual ground-station id; 0 is broadcast
 
 
 @dataclass
@@ -65,8 +66,12 @@ class SwarmCore:
         pos = np.array(positions, dtype=float).reshape(-1, 3)
         n = pos.shape[0]
         ids = list(range(1, n + 1)) if system_ids is None else [int(s) for s in system_ids]
-        if len(ids) != n or len(set(ids)) != n or not all(1 <= s <= 255 for s in ids):
-            raise ValueError(f"need {n} distinct system ids in 1..255, got {ids}")
+        if len(ids) != n or len(set(ids)) != n or not all(1 <= s <= MAX_SYSTEM_ID for s in ids):
+            raise ValueError(
+                f"need {n} distinct MAVLink system ids in 1..{MAX_SYSTEM_ID} "
+                f"(one process serves at most {MAX_SYSTEM_ID} vehicles), got {len(set(ids))} "
+                f"distinct in {min(ids, default=0)}..{max(ids, default=0)}"
+            )
         if not (physics_hz > 0 and telemetry_hz > 0 and logic_hz > 0):
             raise ValueError("physics_hz, telemetry_hz and logic_hz must be positive")
         self.n = n

@@ -1,0 +1,192 @@
+"""Bench: set points accepted and telemetry rate per simulated Crazyflie, through cflib.
+
+The simulator runs in its own process (``python -m sim.crazyflie``, OS-assigned ports); this
+process runs N unmodified cflib ``Crazyflie`` clients over cflib's UDP driver, each with one log
+block (position + the simulator's ``sim.setpoints`` counter) at ``--log-period-ms``. For each
+set point rate (per vehicle) it streams ``send_velocity_world_setpoint`` from one thread for
+``--phase-s`` seconds and reports, per vehicle:
+
+- sent/s: set points cflib sent; accepted/s: set points the simulated firmware counted (from its
+  own counter, on its own clock); log/s: log packets cflib delivered to the callback;
+- CPU of the simulator and of the cflib process (share of one core).
+
+N = 1 is the baseline measured in the same run; "saturates" names the first rate at which a
+vehicle gets < 95 % of its set points accepted or < 90 % of its requested log rate.
+
+    .venv/bin/python bench/bench_crazyflie.py                  # N = 1, 7, 20
+    .venv/bin/python bench/bench_crazyflie.py --counts 7 --rates 50,200 --phase-s 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cflib.crtp
+from cflib.crazyflie import Crazyflie
+from cflib.crazyflie.log import LogConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class Probe:
+    """One cflib client and what its log callback saw."""
+
+    uri: str
+    cf: Crazyflie = field(default_factory=Crazyflie)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    log_count: int = 0
+    last: tuple[int, int] | None = None  # (sim ms, sim.setpoints)
+    ready: threading.Event = field(default_factory=threading.Event)
+
+    def on_log(self, ts: int, data: dict, _conf: LogConfig) -> None:
+        with self.lock:
+            self.log_count += 1
+            self.last = (ts, int(data["sim.setpoints"]))
+
+    def snapshot(self) -> tuple[int, tuple[int, int] | None]:
+        with self.lock:
+            return self.log_count, self.last
+
+
+def connect(probe: Probe, log_period_ms: int, timeout: float = 20.0) -> None:
+    probe.cf.fully_connected.add_callback(lambda uri: probe.ready.set())
+    probe.cf.open_link(probe.uri)
+    if not probe.ready.wait(timeout):
+        raise RuntimeError(f"{probe.uri}: no full connection within {timeout} s")
+    lc = LogConfig("bench", log_period_ms)
+    for name in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z"):
+        lc.add_variable(name, "float")
+    lc.add_variable("sim.setpoints", "uint32_t")
+    lc.data_received_cb.add_callback(probe.on_log)
+    probe.cf.log.add_config(lc)
+    lc.start()
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields_ = f.read().rsplit(")", 1)[1].split()
+    return (int(fields_[11]) + int(fields_[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def stream(probes: list[Probe], rate_hz: float, seconds: float) -> int:
+    """Send zero-velocity set points to every vehicle at ``rate_hz`` each; returns sends."""
+    sent = 0
+    if rate_hz <= 0:
+        threading.Event().wait(seconds)
+        return 0
+    wait = threading.Event()
+    period = 1.0 / rate_hz
+    start = time.perf_counter()
+    k = 0
+    while True:
+        now = time.perf_counter()
+        if now - start >= seconds:
+            return sent
+        for p in probes:
+            p.cf.commander.send_velocity_world_setpoint(0.0, 0.0, 0.0, 0.0)
+            sent += 1
+        k += 1
+        delay = start + k * period - time.perf_counter()
+        if delay > 0:
+            wait.wait(delay)
+
+
+def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) -> list[dict]:
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim.crazyflie", "-n", str(n), "--base-port", "0"],
+        cwd=ROOT, stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert sim.stdout is not None
+        uris = json.loads(sim.stdout.readline())["uris"]
+        probes = [Probe(u) for u in uris]
+        with ThreadPoolExecutor(max_workers=min(n, 8)) as pool:
+            list(pool.map(lambda p: connect(p, log_period_ms), probes))
+        threading.Event().wait(1.0)  # log blocks started, first packets in
+        rows = []
+        for rate in rates:
+            before = [p.snapshot() for p in probes]
+            cpu_sim0, cpu_me0, t0 = cpu_seconds(sim.pid), time.process_time(), time.monotonic()
+            sent = stream(probes, rate, phase_s)
+            threading.Event().wait(0.1)  # let the last log packets arrive
+            after = [p.snapshot() for p in probes]
+            wall = time.monotonic() - t0
+            cpu_sim, cpu_me = cpu_seconds(sim.pid) - cpu_sim0, time.process_time() - cpu_me0
+            accepted, logs = [], []
+            for (c0, l0), (c1, l1) in zip(before, after, strict=True):
+                logs.append((c1 - c0) / wall)
+                if l0 and l1 and l1[0] > l0[0]:
+                    accepted.append((l1[1] - l0[1]) / ((l1[0] - l0[0]) / 1000.0))
+                else:
+                    accepted.append(0.0)
+            rows.append({
+                "n": n, "rate": rate, "sent": sent / n / phase_s,
+                "accepted_min": min(accepted), "accepted_mean": sum(accepted) / n,
+                "log_min": min(logs), "log_mean": sum(logs) / n,
+                "cpu_sim": cpu_sim / wall, "cpu_cflib": cpu_me / wall,
+            })
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            list(pool.map(lambda p: p.cf.close_link(), probes))
+        return rows
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--counts", default="1,7,20")
+    ap.add_argument("--rates", default="0,20,50,100,200,400",
+                    help="set point rates per vehicle, Hz")
+    ap.add_argument("--phase-s", type=float, default=3.0)
+    ap.add_argument("--log-period-ms", type=int, default=10)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    if not cflib.crtp.CLASSES:
+        cflib.crtp.init_drivers()
+    counts = [int(x) for x in args.counts.split(",")]
+    rates = [float(x) for x in args.rates.split(",")]
+    log_hz = 1000.0 / args.log_period_ms
+    print(f"log block requested at {log_hz:.0f} Hz per vehicle; phases of {args.phase_s} s")
+    print(f"{'N':>3} {'sp Hz':>6} {'sent/s':>8} {'acc/s min':>10} {'acc/s mean':>10} "
+          f"{'log/s min':>9} {'log/s mean':>10} {'cpu sim':>8} {'cpu cflib':>9}")
+    baseline: dict[float, dict] = {}
+    for n in counts:
+        rows = run_count(n, rates, args.phase_s, args.log_period_ms)
+        saturated = None
+        for r in rows:
+            print(f"{r['n']:>3} {r['rate']:>6.0f} {r['sent']:>8.1f} {r['accepted_min']:>10.1f} "
+                  f"{r['accepted_mean']:>10.1f} {r['log_min']:>9.1f} {r['log_mean']:>10.1f} "
+                  f"{r['cpu_sim']:>8.2f} {r['cpu_cflib']:>9.2f}")
+            short_sp = r["rate"] > 0 and r["accepted_min"] < 0.95 * r["rate"]
+            short_log = r["log_min"] < 0.9 * log_hz
+            if saturated is None and (short_sp or short_log):
+                saturated = r["rate"]
+        if n == counts[0]:
+            baseline = {r["rate"]: r for r in rows}
+        else:
+            ratios = [f"{r['rate']:.0f} Hz: log x{r['log_mean'] / max(baseline[r['rate']]['log_mean'], 1e-9):.2f}"
+                      for r in rows if r["rate"] in baseline]
+            print(f"    vs N={counts[0]}: " + ", ".join(ratios))
+        print(f"    N={n}: " + ("no saturation up to the highest rate" if saturated is None
+                                else f"saturates at {saturated:.0f} Hz per vehicle "
+                                     f"({saturated * n:.0f} set points/s in total)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""One-shot bus clients behind the CLI: ``gcs goal``, ``gcs land``, ``gcs status``, ``gcs watch``.
+
+Each takes the parsed session options and the mission's key space. A function given a
+``session`` uses it and leaves it open; otherwise it opens one from the options and closes it
+(closing flushes what was published).
+
+Goals and land requests are published reliably once a subscriber (the planner) is known to be
+there: publishing into an empty bus would silently go nowhere, so the call raises
+:class:`NoListener` instead.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from gcs.bus.keys import KeySpace
+from gcs.bus.schema import BusMessage, Goal, LandRequest, PayloadError, SwarmStatus, decode, encode
+from gcs.bus.session import QOS_COMMAND, SessionOptions, open_session_async
+from gcs.bus.watch import WatchModel, watch
+
+__all__ = [
+    "NoListener",
+    "StatusUnavailable",
+    "WatchModel",
+    "query_status",
+    "request_land",
+    "send_goal",
+    "watch",
+]
+
+
+class NoListener(RuntimeError):
+    """Nobody subscribes to the key: the planner is not running or not reachable."""
+
+
+class StatusUnavailable(RuntimeError):
+    """The status query got no usable answer; the message says why."""
+
+
+async def _with_session(
+    options: SessionOptions, session: zenoh.Session | None
+) -> tuple[zenoh.Session, bool]:
+    if session is not None:
+        return session, False
+    return await open_session_async(options), True
+
+
+async def _close(session: zenoh.Session, own: bool) -> None:
+    if own:
+        await asyncio.to_thread(session.close)
+
+
+async def _wait_matching(pub: zenoh.Publisher, wait_s: float) -> bool:
+    """True once a subscriber matches ``pub`` (declarations arrive shortly after connecting)."""
+    loop = asyncio.get_running_loop()
+    matched = asyncio.Event()
+
+    def on_status(status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            loop.call_soon_threadsafe(matched.set)
+
+    listener = pub.declare_matching_listener(on_status)
+    try:
+        if pub.matching_status.matching:
+            return True
+        try:
+            await asyncio.wait_for(matched.wait(), wait_s)
+        except TimeoutError:
+            return pub.matching_status.matching
+        return True
+    finally:
+        listener.undeclare()
+
+
+async def _publish_once(
+    options: SessionOptions,
+    key: str,
+    msg: BusMessage,
+    wait_s: float,
+    session: zenoh.Session | None,
+) -> None:
+    s, own = await _with_session(options, session)
+    try:
+        pub = QOS_COMMAND.publisher(s, key)
+        try:
+            if not await _wait_matching(pub, wait_s):
+                raise NoListener(f"no subscriber on {key} after {wait_s:g} s: is the planner up?")
+            pub.put(encode(msg))
+        finally:
+            pub.undeclare()
+    finally:
+        await _close(s, own)
+
+
+async def send_goal(
+    options: SessionOptions,
+    keys: KeySpace,
+    x: float,
+    y: float,
+    z: float,
+    *,
+    wait_s: float = 3.0,
+    source: str = "cli",
+    wall: Callable[[], float] = time.time,
+    session: zenoh.Session | None = None,
+) -> Goal:
+    """Publish a new live goal (x, y, z m world ENU) on ``P/goal``; raises :class:`NoListener`
+    or pydantic's ValidationError for a non-finite or absurd position."""
+    goal = Goal(position=(x, y, z), sent_s=wall(), source=source[:64])
+    await _publish_once(options, keys.goal, goal, wait_s, session)
+    return goal
+
+
+async def request_land(
+    options: SessionOptions,
+    keys: KeySpace,
+    *,
+    reason: str = "operator request",
+    wait_s: float = 3.0,
+    source: str = "cli",
+    wall: Callable[[], float] = time.time,
+    session: zenoh.Session | None = None,
+) -> LandRequest:
+    """Ask the planner to land every vehicle (``P/land``); raises :class:`NoListener`."""
+    req = LandRequest(reason=reason[:1024], sent_s=wall(), source=source[:64])
+    await _publish_once(options, keys.land, req, wait_s, session)
+    return req
+
+
+async def query_status(
+    options: SessionOptions,
+    keys: KeySpace,
+    *,
+    timeout_s: float = 3.0,
+    session: zenoh.Session | None = None,
+) -> SwarmStatus:
+    """The planner's current status from ``P/status/query``; raises :class:`StatusUnavailable`."""
+    s, own = await _with_session(options, session)
+    try:
+        querier = s.declare_querier(keys.status_query, timeout=timeout_s)
+        try:
+            await _wait_queryable(querier, timeout_s)
+            replies = await asyncio.to_thread(lambda: list(querier.get()))
+        finally:
+            querier.undeclare()
+    finally:
+        await _close(s, own)
+    errors: list[str] = []
+    for r in replies:
+        if r.ok is not None:
+            try:
+                return decode(r.ok.payload.to_bytes(), SwarmStatus)
+            except PayloadError as e:
+                errors.append(f"unreadable status: {e}")
+        else:
+            errors.append(r.err.payload.to_string()[:200])  # type: ignore[union-attr]
+    if not replies:
+        raise StatusUnavailable(f"no planner answered on {keys.status_query}")
+    raise StatusUnavailable("; ".join(errors))
+
+
+async def _wait_queryable(querier: zenoh.Querier, wait_s: float) -> None:
+    loop = asyncio.get_running_loop()
+    matched = asyncio.Event()
+
+    def on_status(status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            loop.call_soon_threadsafe(matched.set)
+
+    listener = querier.declare_matching_listener(on_status)
+    try:
+        if not querier.matching_status.matching:
+            try:
+                await asyncio.wait_for(matched.wait(), wait_s)
+            except TimeoutError:
+                pass  # query anyway: the answer (none) says what happened
+    finally:
+        listener.undeclare()

@@ -1,0 +1,270 @@
+"""``gcs watch``: every vehicle's state and the swarm status, read from the bus.
+
+:class:`WatchModel` holds what has been seen (newest state per vehicle, newest status, recent
+events, which bridges are alive) and renders it either as a rich table (terminal) or as plain
+lines (pipes, logs, tests). :func:`watch` wires it to a session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import TextIO
+
+import zenoh
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
+from gcs.bus.keys import KeySpace
+from gcs.bus.schema import BusEvent, SwarmStatus, VehicleState
+from gcs.bus.session import SessionOptions, open_session_async
+
+__all__ = ["WatchModel", "watch"]
+
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def _vec(v: tuple[float, float, float] | None, fmt: str = "{:.2f}") -> str:
+    return "-" if v is None else "(" + ",".join(fmt.format(x) for x in v) + ")"
+
+
+def _opt(v: float | None, fmt: str) -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+class WatchModel:
+    """What the watcher knows. Updated on the loop; rendered on demand."""
+
+    def __init__(
+        self,
+        keys: KeySpace,
+        *,
+        monotonic: Callable[[], float] = time.monotonic,
+        loss_timeout_s: float = 1.0,
+        max_events: int = 10,
+    ) -> None:
+        self.keys = keys
+        self.monotonic = monotonic
+        self.loss_timeout_s = loss_timeout_s
+        self.states: dict[str, VehicleState] = {}
+        self.received_s: dict[str, float] = {}
+        self.alive: dict[str, bool] = {}
+        self.links: set[str] = set()
+        self.status: SwarmStatus | None = None
+        self.events: deque[BusEvent] = deque(maxlen=max_events)
+        self.counters = BusCounters()
+        self.dirty: set[str] = set()
+        self.status_dirty = False
+
+    # updates (loop thread)
+
+    def on_state(self, vid: str, item: tuple[VehicleState, float]) -> None:
+        self.states[vid], self.received_s[vid] = item
+        self.dirty.add(vid)
+
+    def on_status(self, _key: str, status: SwarmStatus) -> None:
+        self.status = status
+        self.status_dirty = True
+
+    def on_event(self, ev: BusEvent) -> None:
+        self.events.append(ev)
+
+    def on_token(self, key: str, alive: bool) -> None:
+        vid = self.keys.vehicle_id_of(key)
+        if vid is not None:
+            self.alive[vid] = alive
+            self.dirty.add(vid)
+            return
+        name = self.keys.link_name_of(key)
+        if name is not None:
+            (self.links.add if alive else self.links.discard)(name)
+
+    # rendering
+
+    def vehicle_ok(self, vid: str) -> bool:
+        s = self.states.get(vid)
+        fresh = self.monotonic() - self.received_s.get(vid, float("-inf")) <= self.loss_timeout_s
+        return bool(s is not None and s.connected and fresh and self.alive.get(vid, True))
+
+    def vehicle_line(self, vid: str) -> str:
+        s = self.states.get(vid)
+        if s is None:
+            return f"vehicle {vid} alive={self.alive.get(vid, False)} (no state yet)"
+        age = self.monotonic() - self.received_s[vid]
+        batt = _opt(s.battery_v, "{:.1f}V")
+        if s.battery_remaining is not None:
+            batt += f"/{s.battery_remaining * 100:.0f}%"
+        return (
+            f"vehicle {vid} {'OK' if self.vehicle_ok(vid) else 'LOST'} pos={_vec(s.position)} "
+            f"vel={_vec(s.velocity)} batt={batt} armed={'yes' if s.armed else 'no'} "
+            f"mode={s.mode} landed={s.landed.value} lq={s.link_quality:.2f} "
+            f"ap={s.autopilot} seq={s.seq} age={age:.2f}s"
+        )
+
+    def status_line(self) -> str:
+        st = self.status
+        if st is None:
+            return "status (none yet)"
+        return (
+            f"status mission={st.mission or '-'} phase={st.phase} goal={_vec(st.goal)} "
+            f"goal_index={st.goal_index if st.goal_index is not None else '-'} "
+            f"formation_error={_opt(st.formation_error_m, '{:.2f}m')} "
+            f"min_separation={_opt(st.min_separation_m, '{:.2f}m')} "
+            f"connected={len(st.vehicles_connected)} lost={len(st.vehicles_lost)}"
+            + (f" detail={st.detail}" if st.detail else "")
+        )
+
+    @staticmethod
+    def event_line(ev: BusEvent) -> str:
+        return (
+            f"event {ev.event.value} vehicle={ev.vehicle_id or '-'} source={ev.source or '-'}"
+            + (f" detail={ev.detail}" if ev.detail else "")
+        )
+
+    def take_plain_lines(self) -> list[str]:
+        """Lines for what changed since the last call (vehicles sorted by id, then status)."""
+        lines = [self.vehicle_line(v) for v in sorted(self.dirty)]
+        self.dirty.clear()
+        if self.status_dirty:
+            lines.append(self.status_line())
+            self.status_dirty = False
+        return lines
+
+    def renderable(self) -> Group:
+        table = Table(title=f"{self.keys.prefix}  (bridges: {', '.join(sorted(self.links)) or '-'})")
+        for col in ("vehicle", "link", "position m ENU", "velocity m/s", "battery", "armed",
+                    "mode", "landed", "lq", "autopilot", "age s"):
+            table.add_column(col)
+        now = self.monotonic()
+        for vid in sorted(set(self.states) | set(self.alive)):
+            s = self.states.get(vid)
+            ok = self.vehicle_ok(vid)
+            link = Text("OK", style="green") if ok else Text("LOST", style="bold red")
+            if s is None:
+                table.add_row(vid, link, *(["-"] * 9))
+                continue
+            batt = _opt(s.battery_v, "{:.1f} V")
+            if s.battery_remaining is not None:
+                batt += f" {s.battery_remaining * 100:.0f}%"
+            table.add_row(
+                vid, link, _vec(s.position), _vec(s.velocity), batt,
+                "yes" if s.armed else "no", s.mode, s.landed.value, f"{s.link_quality:.2f}",
+                s.autopilot, f"{now - self.received_s[vid]:.2f}",
+            )
+        parts: list[object] = [table, Text(self.status_line())]
+        parts += [Text(self.event_line(e), style="yellow") for e in self.events]
+        return Group(*parts)  # type: ignore[arg-type]
+
+
+async def watch(
+    options: SessionOptions,
+    keys: KeySpace,
+    *,
+    duration_s: float | None = None,
+    plain: bool | None = None,
+    out: TextIO | None = None,
+    refresh_hz: float = 4.0,
+    loss_timeout_s: float = 1.0,
+    session: zenoh.Session | None = None,
+    model: WatchModel | None = None,
+) -> WatchModel:
+    """Show the bus until ``duration_s`` (s) has passed, or until cancelled (Ctrl-C).
+
+    ``plain`` (default: when ``out`` is not a terminal) prints changed vehicles and status as
+    lines every refresh period and events as they arrive; otherwise a live rich table. A given
+    ``session`` is used and left open; otherwise one is opened from ``options`` and closed.
+    """
+    out = out or sys.stdout
+    if plain is None:
+        plain = not (hasattr(out, "isatty") and out.isatty())
+    loop = asyncio.get_running_loop()
+    own = session is None
+    if session is None:
+        session = await open_session_async(options)
+    m = model or WatchModel(keys, loss_timeout_s=loss_timeout_s)
+    rlog = RateLimitedLog(log)
+    handoff = LoopHandoff(loop, m.counters)
+    states_in = Inbox(VehicleState, m.counters, rlog, "watch")
+    status_in = Inbox(SwarmStatus, m.counters, rlog, "watch")
+    events_in = Inbox(BusEvent, m.counters, rlog, "watch")
+    state_slots: LatestSlots[str, tuple[VehicleState, float]] = LatestSlots(handoff, m.on_state)
+    status_slot: LatestSlots[str, SwarmStatus] = LatestSlots(handoff, m.on_status)
+
+    def emit_event(ev: BusEvent) -> None:
+        m.on_event(ev)
+        if plain:
+            print(m.event_line(ev), file=out, flush=True)
+
+    def on_state(sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            msg = states_in.decode(key, sample.payload.to_bytes())
+            if msg is None:
+                return
+            if keys.vehicle_id_of(key) != msg.vehicle_id:
+                states_in.reject(key, "vehicle_mismatch", f"payload names {msg.vehicle_id!r}")
+                return
+            state_slots.put(msg.vehicle_id, (msg, m.monotonic()))
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-state", "watch: %r", e)
+
+    def on_status(sample: zenoh.Sample) -> None:
+        try:
+            msg = status_in.decode(str(sample.key_expr), sample.payload.to_bytes())
+            if msg is not None:
+                status_slot.put("status", msg)
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-status", "watch: %r", e)
+
+    def on_event(sample: zenoh.Sample) -> None:
+        try:
+            msg = events_in.decode(str(sample.key_expr), sample.payload.to_bytes())
+            if msg is not None:
+                handoff.call(emit_event, msg)
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-event", "watch: %r", e)
+
+    def on_token(sample: zenoh.Sample) -> None:
+        handoff.call(m.on_token, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+    entities: list[object] = []
+    try:
+        entities.append(session.declare_subscriber(keys.all_states, on_state))
+        entities.append(session.declare_subscriber(keys.status, on_status))
+        entities.append(session.declare_subscriber(keys.events, on_event))
+        lv = session.liveliness()
+        entities.append(lv.declare_subscriber(keys.all_alive, on_token, history=True))
+        entities.append(lv.declare_subscriber(keys.all_links, on_token, history=True))
+        period = 1.0 / refresh_hz
+        end = None if duration_s is None else loop.time() + duration_s
+        if plain:
+            while end is None or loop.time() < end:
+                await asyncio.sleep(period if end is None else max(0.0, min(period, end - loop.time())))
+                for line in m.take_plain_lines():
+                    print(line, file=out, flush=True)
+        else:
+            console = Console(file=out)
+            with Live(m.renderable(), console=console, refresh_per_second=refresh_hz) as live:
+                while end is None or loop.time() < end:
+                    await asyncio.sleep(period)
+                    live.update(m.renderable())
+    finally:
+        for e in entities:
+            try:
+                e.undeclare()  # type: ignore[attr-defined]
+            except Exception as err:
+                log.debug("undeclare: %s", err)
+        if own:
+            await asyncio.to_thread(session.close)
+    return m
