@@ -73,6 +73,13 @@ def connect(probe: Probe, log_period_ms: int, timeout: float = 20.0) -> None:
     lc.start()
 
 
+def close(probe: Probe) -> None:
+    # Stop cflib's ping thread first: if it sends while close_link closes the socket, the UDP
+    # driver's error callback makes that thread join itself (a cflib race).
+    probe.cf.link_statistics.stop()
+    probe.cf.close_link()
+
+
 def cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields_ = f.read().rsplit(")", 1)[1].split()
@@ -126,18 +133,17 @@ def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) ->
             accepted, logs = [], []
             for (c0, l0), (c1, l1) in zip(before, after, strict=True):
                 logs.append((c1 - c0) / wall)
-                if l0 and l1 and l1[0] > l0[0]:
-                    accepted.append((l1[1] - l0[1]) / ((l1[0] - l0[0]) / 1000.0))
-                else:
-                    accepted.append(0.0)
+                # the firmware's own count of accepted set points, over the phase
+                accepted.append((l1[1] - l0[1]) / phase_s if l0 and l1 else 0.0)
             rows.append({
                 "n": n, "rate": rate, "sent": sent / n / phase_s,
                 "accepted_min": min(accepted), "accepted_mean": sum(accepted) / n,
+                "lost": 1.0 - sum(accepted) * phase_s / sent if sent else 0.0,
                 "log_min": min(logs), "log_mean": sum(logs) / n,
                 "cpu_sim": cpu_sim / wall, "cpu_cflib": cpu_me / wall,
             })
         with ThreadPoolExecutor(max_workers=n) as pool:
-            list(pool.map(lambda p: p.cf.close_link(), probes))
+            list(pool.map(close, probes))
         return rows
     finally:
         sim.terminate()
@@ -150,9 +156,9 @@ def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) ->
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--counts", default="1,7,20")
-    ap.add_argument("--rates", default="0,20,50,100,200,400",
+    ap.add_argument("--rates", default="0,20,50,100,200,400,800,1600",
                     help="set point rates per vehicle, Hz")
-    ap.add_argument("--phase-s", type=float, default=3.0)
+    ap.add_argument("--phase-s", type=float, default=2.0)
     ap.add_argument("--log-period-ms", type=int, default=10)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
@@ -163,14 +169,15 @@ def main(argv: list[str] | None = None) -> int:
     log_hz = 1000.0 / args.log_period_ms
     print(f"log block requested at {log_hz:.0f} Hz per vehicle; phases of {args.phase_s} s")
     print(f"{'N':>3} {'sp Hz':>6} {'sent/s':>8} {'acc/s min':>10} {'acc/s mean':>10} "
-          f"{'log/s min':>9} {'log/s mean':>10} {'cpu sim':>8} {'cpu cflib':>9}")
+          f"{'lost':>6} {'log/s min':>9} {'log/s mean':>10} {'cpu sim':>8} {'cpu cflib':>9}")
     baseline: dict[float, dict] = {}
     for n in counts:
         rows = run_count(n, rates, args.phase_s, args.log_period_ms)
         saturated = None
         for r in rows:
             print(f"{r['n']:>3} {r['rate']:>6.0f} {r['sent']:>8.1f} {r['accepted_min']:>10.1f} "
-                  f"{r['accepted_mean']:>10.1f} {r['log_min']:>9.1f} {r['log_mean']:>10.1f} "
+                  f"{r['accepted_mean']:>10.1f} {100 * r['lost']:>5.1f}% "
+                  f"{r['log_min']:>9.1f} {r['log_mean']:>10.1f} "
                   f"{r['cpu_sim']:>8.2f} {r['cpu_cflib']:>9.2f}")
             short_sp = r["rate"] > 0 and r["accepted_min"] < 0.95 * r["rate"]
             short_log = r["log_min"] < 0.9 * log_hz
@@ -179,8 +186,12 @@ def main(argv: list[str] | None = None) -> int:
         if n == counts[0]:
             baseline = {r["rate"]: r for r in rows}
         else:
-            ratios = [f"{r['rate']:.0f} Hz: log x{r['log_mean'] / max(baseline[r['rate']]['log_mean'], 1e-9):.2f}"
-                      for r in rows if r["rate"] in baseline]
+            ratios = []
+            for r in rows:
+                if r["rate"] in baseline:
+                    base = baseline[r["rate"]]
+                    ratios.append(f"{r['rate']:.0f} Hz: log x{r['log_mean'] / base['log_mean']:.2f}"
+                                  f" cpu sim x{r['cpu_sim'] / max(base['cpu_sim'], 1e-3):.1f}")
             print(f"    vs N={counts[0]}: " + ", ".join(ratios))
         print(f"    N={n}: " + ("no saturation up to the highest rate" if saturated is None
                                 else f"saturates at {saturated:.0f} Hz per vehicle "

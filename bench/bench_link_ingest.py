@@ -57,8 +57,23 @@ def message(mav: mavlink.MAVLink, name: str, t: float, k: int):
     if name == "ATTITUDE":
         return mav.attitude_encode(ms, 0.01, -0.02, t % 3.0, 0.1, 0.2, 0.3)
     if name == "HIGHRES_IMU":
-        return mav.highres_imu_encode(int(t * 1e6), 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0,
-                                      0.4, 1013.0, 0.1, 10.0, 25.0, 0x1FFF)
+        return mav.highres_imu_encode(
+            int(t * 1e6),
+            0.1,
+            0.2,
+            -9.8,
+            0.01,
+            0.02,
+            0.03,
+            0.2,
+            0.0,
+            0.4,
+            1013.0,
+            0.1,
+            10.0,
+            25.0,
+            0x1FFF,
+        )
     if name == "ATTITUDE_QUATERNION":
         return mav.attitude_quaternion_encode(ms, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3)
     if name == "GLOBAL_POSITION_INT":
@@ -66,8 +81,9 @@ def message(mav: mavlink.MAVLink, name: str, t: float, k: int):
     if name == "ALTITUDE":
         return mav.altitude_encode(int(t * 1e6), 490.0, 490.0, 2.0, 2.0, 2.0, 2.0)
     if name == "GPS_RAW_INT":
-        return mav.gps_raw_int_encode(int(t * 1e6), 3, 473977420, 85455940, 490000, 80, 120,
-                                      150, 9000, 12)
+        return mav.gps_raw_int_encode(
+            int(t * 1e6), 3, 473977420, 85455940, 490000, 80, 120, 150, 9000, 12
+        )
     if name == "VFR_HUD":
         return mav.vfr_hud_encode(0.0, 1.0, 90, 50, 490.0, 0.0)
     if name == "SYS_STATUS":
@@ -75,8 +91,9 @@ def message(mav: mavlink.MAVLink, name: str, t: float, k: int):
     if name == "EXTENDED_SYS_STATE":
         return mav.extended_sys_state_encode(0, 2)
     if name == "BATTERY_STATUS":
-        return mav.battery_status_encode(0, 0, 0, 2500, [3970, 3980, 3975] + [65535] * 7,
-                                         500, -1, -1, 80)
+        return mav.battery_status_encode(
+            0, 0, 0, 2500, [3970, 3980, 3975] + [65535] * 7, 500, -1, -1, 80
+        )
     if name == "HEARTBEAT":
         return mav.heartbeat_encode(2, 12, 129, 6 << 16, 4, 3)
     raise KeyError(name)
@@ -93,9 +110,12 @@ def telemetry_datagrams(
     for tick in range(ticks):
         t = tick * TICK_S
         for k, mav in enumerate(packers):
-            due = [name for name, hz in MIX_HZ.items()
-                   if tick % max(1, round(1.0 / (hz * TICK_S))) == (k % 3)
-                   or (tick == 0 and name == "HEARTBEAT")]
+            due = [
+                name
+                for name, hz in MIX_HZ.items()
+                if tick % max(1, round(1.0 / (hz * TICK_S))) == (k % 3)
+                or (tick == 0 and name == "HEARTBEAT")
+            ]
             if not due:
                 continue
             parts = []
@@ -170,9 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     datagrams = telemetry_datagrams(args.vehicles, args.seconds, args.single)
     total = sum(n for _, _, n in datagrams)
     size = sum(len(d) for d, _, _ in datagrams)
-    print(f"input: {args.vehicles} vehicles x {args.seconds:.0f} s: {total} messages in "
-          f"{len(datagrams)} datagrams ({total / len(datagrams):.2f} msg/datagram, "
-          f"{size / total:.1f} B/msg)")
+    print(
+        f"input: {args.vehicles} vehicles x {args.seconds:.0f} s: {total} messages in "
+        f"{len(datagrams)} datagrams ({total / len(datagrams):.2f} msg/datagram, "
+        f"{size / total:.1f} B/msg)"
+    )
     link_rates, bare_rates = [], []
     for _ in range(args.repeat):  # interleaved so both see the same machine load
         dt, n, snaps = run_link(datagrams, args.vehicles)
@@ -184,10 +206,14 @@ def main(argv: list[str] | None = None) -> int:
     link = statistics.median(link_rates)
     bare = statistics.median(bare_rates)
     ratio = link / bare
-    print(f"link ingest (frame+CRC+route+decode to ENU telemetry, {snaps} snapshots): "
-          f"{link:,.0f} msg/s (median of {args.repeat}; best {max(link_rates):,.0f})")
-    print(f"bare pymavlink parse_buffer:                          "
-          f"{bare:,.0f} msg/s (median of {args.repeat}; best {max(bare_rates):,.0f})")
+    print(
+        f"link ingest (frame+CRC+route+decode to ENU telemetry, {snaps} snapshots): "
+        f"{link:,.0f} msg/s (median of {args.repeat}; best {max(link_rates):,.0f})"
+    )
+    print(
+        f"bare pymavlink parse_buffer:                          "
+        f"{bare:,.0f} msg/s (median of {args.repeat}; best {max(bare_rates):,.0f})"
+    )
     print(f"ratio link/bare: {ratio:.2f}")
     ok = link >= 50_000 and ratio >= 0.5
     print(f"targets (>= 50,000 msg/s and >= 0.5 x bare): {'PASS' if ok else 'FAIL'}")

@@ -4,8 +4,11 @@ For each swarm size N the simulator runs as its own process (``python -m sim.mav
 entry point) and a plain UDP reader here counts LOCAL_POSITION_NED frames per system id (MAVLink
 headers only, no decoding) over a fixed window after a warm-up. Reported per N: per-vehicle
 LOCAL_POSITION_NED rate (median and minimum over vehicles), all frames per second, and the
-simulator's CPU use (user+system, % of one core). Capacity is the largest N whose median
-per-vehicle rate stays at or above 45 Hz. The N = 1 run is the baseline of the same run.
+simulator's CPU use (user+system, % of one core), the reader's own CPU use and the datagrams the
+kernel dropped (receive buffers full) during the window. Capacity is the largest N whose median
+per-vehicle rate stays at or above 45 Hz; since a shared machine can hold even one vehicle below
+that, the first (smallest) N is also the baseline of the same run, and the largest N within 95 %
+of it is reported too.
 
     .venv/bin/python bench/bench_sim_capacity.py                 # both port modes
     .venv/bin/python bench/bench_sim_capacity.py --mode shared --counts 10,50,100,200
@@ -40,6 +43,8 @@ class Result:
     min_hz: float
     frames_per_s: float
     cpu_percent: float
+    reader_cpu_percent: float
+    kernel_drops: int
 
 
 def count_frames(data: bytes, lpn: Counter, total: list[int]) -> None:
@@ -86,6 +91,13 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
 
 
+def udp_receive_buffer_errors() -> int:
+    """Datagrams the kernel dropped because a receive buffer was full (all sockets)."""
+    lines = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines()
+             if ln.startswith("Udp:")]
+    return int(lines[1][lines[0].index("RcvbufErrors")])
+
+
 def measure(n: int, shared: bool, warmup_s: float, window_s: float) -> Result:
     base, socks = bind_consecutive(1 if shared else n)
     cmd = [sys.executable, "-m", "sim.mavlink", "--vehicles", str(n), "--local-port", "0",
@@ -112,6 +124,8 @@ def measure(n: int, shared: bool, warmup_s: float, window_s: float) -> Result:
         window_start = started + warmup_s
         window_end = window_start + window_s
         cpu0 = None
+        own0 = 0.0
+        drops0 = 0
         while True:
             now = time.monotonic()
             if now >= window_end:
@@ -119,6 +133,8 @@ def measure(n: int, shared: bool, warmup_s: float, window_s: float) -> Result:
             counting = now >= window_start
             if counting and cpu0 is None:
                 cpu0 = cpu_seconds(proc.pid)
+                own0 = time.process_time()
+                drops0 = udp_receive_buffer_errors()
                 lpn.clear()
                 total[0] = 0
             for key, _ in sel.select(0.05):
@@ -132,6 +148,8 @@ def measure(n: int, shared: bool, warmup_s: float, window_s: float) -> Result:
                     if counting:
                         count_frames(data, lpn, total)
         cpu = cpu_seconds(proc.pid) - (cpu0 or 0.0)
+        own = time.process_time() - own0
+        drops = udp_receive_buffer_errors() - drops0
     finally:
         proc.terminate()
         try:
@@ -144,7 +162,7 @@ def measure(n: int, shared: bool, warmup_s: float, window_s: float) -> Result:
             s.close()
     rates = [lpn.get(sysid, 0) / window_s for sysid in range(1, n + 1)]
     return Result(n, "shared" if shared else "per-vehicle", statistics.median(rates), min(rates),
-                  total[0] / window_s, 100.0 * cpu / window_s)
+                  total[0] / window_s, 100.0 * cpu / window_s, 100.0 * own / window_s, drops)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,26 +173,39 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", choices=("per-vehicle", "shared", "both"), default="both")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds before counting")
     parser.add_argument("--window", type=float, default=4.0, help="seconds counted")
+    parser.add_argument("--stop-early", action="store_true",
+                        help="stop a mode's sweep at the first size below 45 Hz")
     args = parser.parse_args(argv)
     counts = [int(c) for c in args.counts.split(",")]
     modes = {"per-vehicle": [False], "shared": [True], "both": [False, True]}[args.mode]
+    print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"{'mode':12s} {'N':>5s} {'median Hz':>10s} {'min Hz':>8s} {'frames/s':>9s} "
-          f"{'sim CPU %':>9s}")
-    capacity: dict[str, int] = {}
+          f"{'sim CPU %':>9s} {'reader CPU %':>12s} {'rx drops':>8s}")
     for shared in modes:
-        mode = "shared" if shared else "per-vehicle"
+        results = []
         for n in counts:
             r = measure(n, shared, args.warmup, args.window)
+            results.append(r)
             flag = "" if r.median_hz >= THRESHOLD_HZ else "  < 45 Hz"
             print(f"{r.mode:12s} {r.n:5d} {r.median_hz:10.1f} {r.min_hz:8.1f} "
-                  f"{r.frames_per_s:9.0f} {r.cpu_percent:9.0f}{flag}", flush=True)
-            if r.median_hz >= THRESHOLD_HZ:
-                capacity[mode] = n
-            else:
+                  f"{r.frames_per_s:9.0f} {r.cpu_percent:9.0f} {r.reader_cpu_percent:12.0f} "
+                  f"{r.kernel_drops:8d}{flag}", flush=True)
+            if args.stop_early and r.median_hz < THRESHOLD_HZ and len(results) > 1:
                 break
-    for mode, n in capacity.items():
-        print(f"{mode}: largest N with median LOCAL_POSITION_NED >= {THRESHOLD_HZ:.0f} Hz: {n}")
+        summarize(results)
     return 0
+
+
+def summarize(results: list[Result]) -> None:
+    """Capacity against 45 Hz, and against 95 % of the smallest run (the same-run baseline)."""
+    base = results[0]
+    absolute = [r.n for r in results if r.median_hz >= THRESHOLD_HZ]
+    relative = [r.n for r in results if r.median_hz >= 0.95 * base.median_hz]
+    below = next((r.n for r in results if r.median_hz < THRESHOLD_HZ), None)
+    print(f"{base.mode}: baseline N={base.n}: {base.median_hz:.1f} Hz; "
+          f"largest N >= {THRESHOLD_HZ:.0f} Hz: {max(absolute) if absolute else 'none'}; "
+          f"first N below: {below if below is not None else 'none tried'}; "
+          f"largest N >= 95 % of baseline: {max(relative) if relative else 'none'}")
 
 
 if __name__ == "__main__":

@@ -227,7 +227,8 @@ def room_forces(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Repulsion of the room's six faces (walls, floor, ceiling), the same law as ``F_rep``.
 
-    Returns (N, 3) m/s and each vehicle's distance to its nearest face (N,) m. Walls get no
+    Returns (N, 3) m/s and each vehicle's distance to the nearest wall or the ceiling (N,) m
+    (the floor repels too, but is where vehicles take off and land). Walls get no
     rotational force: the goals sit near walls, and sliding along a wall is what repulsion does.
     """
     n = len(positions)
@@ -236,7 +237,8 @@ def room_forces(
     d, normals = room.faces(positions)
     d0 = room.influence if room.influence is not None else gains.d0
     mag = _repulsion(d, d0, gains.k_r, gains.min_distance)  # (N, 6)
-    return mag @ normals, d.min(axis=1)
+    # Reported distance: walls and ceiling; the floor is where vehicles take off and land.
+    return mag @ normals, np.delete(d, 2, axis=1).min(axis=1)
 
 
 def saturate(u: np.ndarray, v_max: float) -> np.ndarray:

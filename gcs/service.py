@@ -62,49 +62,43 @@ async def open_links(
     force_sim: bool = False,
     tlog: Any = None,
     link_options: dict[str, Any] | None = None,
+    on_simhost: Callable[[Any], None] | None = None,
 ) -> AsyncIterator[tuple[dict[str, VehicleHandle], list[Link]]]:
     """Start the mission's simulated vehicles (if any), open and start one link per URI, and
-    yield ``(handles by vehicle id, links)``; everything is closed on exit."""
+    yield ``(handles by vehicle id, links)``; everything is closed on exit.
+
+    ``link_options``: per protocol overrides, ``{"mavlink": {...}, "crazyflie": {...}}``.
+    """
     from gcs.simhost import SimHost
+    from gcs.simhost import link_options as options_for
 
     vehicles = mission.vehicle_list()
     registry = default_registry()
-    opts = {"link_loss_timeout_s": mission.timeouts.vehicle_lost_s,
-            "control_rate_hz": max(mission.control.rate_hz, 5.0), **(link_options or {})}
     async with contextlib.AsyncExitStack() as stack:
+        links: list[Link] = []
         sim = [v for v in vehicles if is_simulated(v, force_sim)]
-        uris: dict[str, tuple[str, int | None]] = {}
         if sim:
             host = await stack.enter_async_context(SimHost(mission, sim, tlog=tlog,
-                                                           link_options=opts))
-            uris.update(host.uris)
-        for v in vehicles:
-            if v.id not in uris:
-                uris[v.id] = (v.link, v.system_id)
+                                                           link_options=link_options))
+            links.extend(host.links)
+            if on_simhost:
+                on_simhost(host)
         by_uri: dict[str, list[LinkTarget]] = defaultdict(list)
-        for vid, (uri, sysid) in uris.items():
-            by_uri[uri].append(LinkTarget(vid, sysid))
-        links: list[Link] = list(host.links) if sim else []
+        for v in vehicles:
+            if not is_simulated(v, force_sim):
+                by_uri[v.link].append(LinkTarget(v.id, v.system_id))
         for uri, targets in by_uri.items():
-            if sim and uri in host.link_uris:
-                continue
-            extra = {"tlog": tlog} if tlog is not None and uri.startswith(
-                ("udp", "tcp", "serial")) and not uri.startswith("udp://") else {}
-            link = registry.open(uri, targets, **_options_for(uri, opts), **extra)
+            link = registry.open(uri, targets, **options_for(uri, mission, link_options, tlog))
             await link.start()
             stack.push_async_callback(link.close)
             links.append(link)
         handles: dict[str, VehicleHandle] = {}
         for link in links:
             handles.update(link.vehicles())
+        missing = [v.id for v in vehicles if v.id not in handles]
+        if missing:
+            raise RuntimeError(f"no link serves {', '.join(missing)}")
         yield {v.id: handles[v.id] for v in vehicles}, links
-
-
-def _options_for(uri: str, opts: dict[str, Any]) -> dict[str, Any]:
-    """Options a link of this scheme understands (the Crazyflie link takes fewer)."""
-    if uri.startswith(("radio://", "udp://")):
-        return {k: v for k, v in opts.items() if k in ("link_loss_timeout_s", "control_rate_hz")}
-    return opts
 
 
 async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, Any]:

@@ -326,17 +326,28 @@ class Supervisor:
             tel = self._telemetry(v)
             if tel is None or not self.handles[v].connected():
                 return True  # nothing more we can do for a silent vehicle
-            if tel.landed == LandedState.ON_GROUND or not tel.armed:
+            if not tel.armed or tel.landed == LandedState.ON_GROUND:
                 return True
-            return tel.position is not None and tel.position[2] <= floor + 0.05
+            # Without a landed state (some autopilots), the floor decides.
+            return tel.landed == LandedState.UNKNOWN and tel.position is not None and (
+                tel.position[2] <= floor + 0.05)
 
         try:
             await self._wait("land", self.mission.timeouts.land_s, ids, landed)
         finally:
-            armed = [v for v in ids if (t := self._telemetry(v)) is not None and t.armed]
-            if armed:
-                await self._all("disarm", armed, lambda h: h.disarm())
             self._airborne.difference_update(ids)
+        # Autopilots disarm by themselves after landing (PX4 COM_DISARM_LAND); give them a
+        # moment, then ask the ones still armed.
+        def disarmed(v: str) -> bool:
+            tel = self._telemetry(v)
+            return tel is None or not tel.armed or not self.handles[v].connected()
+
+        with contextlib.suppress(MissionAborted):
+            await self._wait("disarm", 3.0, ids, disarmed)
+        armed = [v for v in ids if not disarmed(v)]
+        if armed:
+            await self._all("disarm", armed, lambda h: h.disarm())
+            await self._wait("disarm", 5.0, armed, disarmed)
 
     async def run(self) -> dict[str, Any]:
         """Fly the whole mission; returns the summary. Lands everyone on failure and on

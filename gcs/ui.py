@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-__all__ = ["SimProgress", "print_summary"]
+__all__ = ["LiveStatus", "SimProgress", "print_summary"]
 
 
 class SimProgress:
@@ -61,3 +61,69 @@ def print_summary(summary: dict[str, Any]) -> None:
     for k, v in summary.items():
         table.add_row(k, "" if v is None else str(v))
     Console(stderr=True).print(table)
+
+
+class LiveStatus:
+    """The live display of ``gcs start``: phase, goal, vehicles, formation error, separation."""
+
+    def __init__(self, enabled: bool, mission_name: str, vehicles: int, min_period_s: float = 0.2):
+        self.enabled = enabled
+        self.mission_name = mission_name
+        self.vehicles = vehicles
+        self.min_period_s = min_period_s
+        self._live: Any = None
+        self._last = 0.0
+        self._events: list[str] = []
+        self._latest: Any = None
+
+    def __enter__(self) -> LiveStatus:
+        if self.enabled:
+            from rich.live import Live
+
+            self._live = Live(self._render(None), console=Console(stderr=True),
+                              refresh_per_second=5, transient=False)
+            self._live.start()
+        return self
+
+    def _render(self, st: Any) -> Table:
+        table = Table(title=f"gcs start: {self.mission_name}", show_header=False, min_width=50)
+        table.add_column("", style="bold")
+        table.add_column("")
+        if st is None:
+            table.add_row("phase", "starting")
+            return table
+        goal = "-" if st.goal is None else "(" + ", ".join(f"{v:.1f}" for v in st.goal) + ")"
+        table.add_row("phase", st.phase.value)
+        table.add_row("goal", f"{min(st.goal_index + 1, st.goals_total)}/{st.goals_total} {goal}")
+        table.add_row("vehicles", f"{st.connected}/{self.vehicles} connected, "
+                                  f"{len(st.active)} in formation"
+                                  + (f", lost: {', '.join(st.lost)}" if st.lost else ""))
+        table.add_row("formation error", "-" if st.formation_error is None
+                      else f"{st.formation_error:.3f} m")
+        table.add_row("min separation", "-" if st.min_separation is None
+                      else f"{st.min_separation:.3f} m")
+        table.add_row("status", st.message)
+        for e in self._events[-4:]:
+            table.add_row("", f"[dim]{e}[/dim]")
+        return table
+
+    def status(self, st: Any) -> None:
+        import time
+
+        now = time.monotonic()
+        self._latest = st
+        if self._live is None or now - self._last < self.min_period_s:
+            return
+        self._last = now
+        self._live.update(self._render(st))
+
+    def event(self, event: str, detail: str) -> None:
+        self._events.append(f"{event}: {detail}")
+        if self._live is None:
+            Console(stderr=True).print(f"[dim]{event}[/dim]: {detail}")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._live is not None:
+            if self._latest is not None:
+                self._live.update(self._render(self._latest))
+            self._live.stop()

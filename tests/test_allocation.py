@@ -17,8 +17,12 @@ def test_ilp_and_lap_same_cost_on_1000_random_instances() -> None:
     for trial in range(1000):
         n = 1 + trial % 60
         q = rng.uniform(-5.0, 5.0, (n, 3))
-        f = formation(str(rng.choice(["arrow", "grid", "circle", "line"])), n,
-                      rng.uniform(-np.pi, np.pi), rng.uniform(0.2, 1.0))
+        f = formation(
+            str(rng.choice(["arrow", "grid", "circle", "line"])),
+            n,
+            rng.uniform(-np.pi, np.pi),
+            rng.uniform(0.2, 1.0),
+        )
         m = cost_matrix(q, f, q.mean(axis=0))
         c_lap = assignment_cost(m, solve(m, "lap"))
         c_ilp = assignment_cost(m, solve(m, "ilp"))

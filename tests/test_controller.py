@@ -69,8 +69,9 @@ def test_pair_term_minimum_at_desired_distance() -> None:
 def test_coincident_vehicles_stay_finite_and_push_apart() -> None:
     slots = formation("line", 2, 0.0, 0.6)
     q = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
-    u, _, _ = velocity_command(q, slots, np.array([[0, 1]]), np.array([3.0, 1.0, 1.0]), (),
-                               None, Gains())
+    u, _, _ = velocity_command(
+        q, slots, np.array([[0, 1]]), np.array([3.0, 1.0, 1.0]), (), None, Gains()
+    )
     assert np.all(np.isfinite(u))
     assert np.linalg.norm(u[0] - u[1]) > 0.1  # they separate
     assert np.all(np.linalg.norm(u, axis=1) <= Gains().v_max + 1e-12)
@@ -84,19 +85,28 @@ OBSTACLES = [
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.floats(-1, 7), st.floats(-1, 6), st.floats(-1, 3)),
-                min_size=1, max_size=12))
+@given(
+    st.lists(
+        st.tuples(st.floats(-1, 7), st.floats(-1, 6), st.floats(-1, 3)), min_size=1, max_size=12
+    )
+)
 def test_never_nan_or_inf(points: list[tuple[float, float, float]]) -> None:
     q = np.array(points, dtype=float)
     # Pin some vehicles on surfaces, centres and on top of each other.
-    q = np.concatenate([q, [[3.0, 2.5, 1.0], [3.5, 2.5, 1.0], [1.0, 1.2, 0.5], [4.0, 1.0, 1.0],
-                            [4.3, 1.0, 1.0]], q[:1]])
+    q = np.concatenate(
+        [
+            q,
+            [[3.0, 2.5, 1.0], [3.5, 2.5, 1.0], [1.0, 1.2, 0.5], [4.0, 1.0, 1.0], [4.3, 1.0, 1.0]],
+            q[:1],
+        ]
+    )
     n = len(q)
     slots = formation("arrow", n, 0.7, 0.6)
     pairs = np.array(np.triu_indices(n, 1)).T
     room = Room((0.0, 0.0, 0.0), (6.0, 5.0, 2.0), 0.4)
-    u, d_obs, d_room = velocity_command(q, slots, pairs, np.array([5.0, 4.0, 1.0]), OBSTACLES,
-                                        room, Gains())
+    u, d_obs, d_room = velocity_command(
+        q, slots, pairs, np.array([5.0, 4.0, 1.0]), OBSTACLES, room, Gains()
+    )
     assert np.all(np.isfinite(u))
     assert np.all(np.linalg.norm(u, axis=1) <= Gains().v_max + 1e-9)
     assert np.all(np.isfinite(d_obs)) and np.all(np.isfinite(d_room))
@@ -115,7 +125,8 @@ def test_distance_gradient_is_the_normal(obs) -> None:
         e = np.zeros(3)
         e[a] = h
         grad[:, a] = (obs.distance_normal(q[out] + e)[0] - obs.distance_normal(q[out] - e)[0]) / (
-            2 * h)
+            2 * h
+        )
     assert np.allclose(grad, n[out], atol=1e-5)
     assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
 

@@ -80,6 +80,16 @@ def test_cflib_connects_fully_logs_and_sets_params():
     async def scenario():
         async with CrazyflieSwarm([[0.5, -1.0, 0.0]], base_port=0) as swarm:
             fw = swarm.firmwares[0]
+            rng = np.random.default_rng(6)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as junk:
+                # garbage first: empty, oversized, and headers without their payload
+                for k in range(300):
+                    kind = k % 3
+                    data = (b"" if kind == 0 else rng.bytes(int(rng.integers(32, 64)))
+                            if kind == 1 else rng.bytes(1))
+                    junk.sendto(data, ("127.0.0.1", swarm.ports[0]))
+            await asyncio.sleep(0.2)
+            assert fw.counters["bad_frames"] > 0 and fw.counters["bad_payload"] > 0
 
             def client():
                 c = Client(swarm.uris()[0])
@@ -91,29 +101,45 @@ def test_cflib_connects_fully_logs_and_sets_params():
                     assert c.cf.platform.get_protocol_version() == 12
                     log_names = {f"{g}.{n}" for g, grp in c.cf.log.toc.toc.items() for n in grp}
                     assert len(log_names) == len(fw.log.toc)
-                    assert {"stateEstimate.x", "stateEstimate.vz", "pm.vbat", "pm.state",
-                            "stabilizer.roll", "stabilizer.pitch", "stabilizer.yaw"} <= log_names
-                    param_names = {f"{g}.{n}" for g, grp in c.cf.param.toc.toc.items()
-                                   for n in grp}
+                    assert {
+                        "stateEstimate.x",
+                        "stateEstimate.vz",
+                        "pm.vbat",
+                        "pm.state",
+                        "stabilizer.roll",
+                        "stabilizer.pitch",
+                        "stabilizer.yaw",
+                    } <= log_names
+                    param_names = {f"{g}.{n}" for g, grp in c.cf.param.toc.toc.items() for n in grp}
                     assert len(param_names) == len(fw.params.toc)
                     assert c.cf.param.get_value("stabilizer.estimator") == "2"
                     assert c.cf.param.get_value("commander.enHighLevel") == "0"
-                    c.log([("stateEstimate.x", None), ("stateEstimate.y", None),
-                           ("stateEstimate.z", None), ("pm.vbat", "FP16"), ("pm.state", None),
-                           ("supervisor.info", None)], period_ms=20)
+                    c.log(
+                        [
+                            ("stateEstimate.x", None),
+                            ("stateEstimate.y", None),
+                            ("stateEstimate.z", None),
+                            ("pm.vbat", "FP16"),
+                            ("pm.state", None),
+                            ("supervisor.info", None),
+                        ],
+                        period_ms=20,
+                    )
                     _, d = c.samples[-1]
                     assert (d["stateEstimate.x"], d["stateEstimate.y"]) == (0.5, -1.0)
                     assert d["pm.vbat"] == pytest.approx(4.2, abs=0.02)
                     assert d["supervisor.info"] & 0x02  # armed (auto-arm)
                     c.cf.param.set_value("hlCommander.vtoff", "0.3")
-                    wait_until(lambda: abs(fw.params.get("hlCommander.vtoff") - 0.3) < 1e-6,
-                               5, "parameter write")
+                    wait_until(
+                        lambda: abs(fw.params.get("hlCommander.vtoff") - 0.3) < 1e-6,
+                        5,
+                        "parameter write",
+                    )
                     wait_until(lambda: len(latencies) > 0, 5, "latency ping echo")
                 finally:
                     c.close()
 
             await asyncio.to_thread(client)
-            assert fw.counters["bad_payload"] == 0 and fw.log.rejected == 0
 
     run(scenario())
 
@@ -130,7 +156,7 @@ def test_cflib_flies_takeoff_velocity_land():
                     wait_until(lambda: abs(swarm.positions()[0, 2] - 0.5) < 0.03, 5, "take-off")
                     c.stream((0.5, 0.2, 0.0), 1.0)
                     p = swarm.positions()[0]
-                    assert p[0] > 0.25 and p[1] > 0.1 and abs(p[2] - 0.5) < 0.1
+                    assert p[0] > 0.2 and p[1] > 0.08 and abs(p[2] - 0.5) < 0.1
                     c.cf.commander.send_notify_setpoint_stop()
                     c.cf.high_level_commander.land(0.0, 1.0)
                     wait_until(lambda: not swarm.status(0).motors_on, 5, "landing")

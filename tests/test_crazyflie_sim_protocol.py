@@ -28,8 +28,9 @@ class Rig:
         self.flight = FlightCore(len(pos))
         self.battery = Battery(len(pos))
         self.t = 0.0
-        self.fw = [CrazyflieFirmware(i, self.flight, self.dyn, self.battery, 0.0)
-                   for i in range(len(pos))]
+        self.fw = [
+            CrazyflieFirmware(i, self.flight, self.dyn, self.battery, 0.0) for i in range(len(pos))
+        ]
 
     def send(self, port: int, channel: int, payload: bytes, i: int = 0) -> list[tuple]:
         out = self.fw[i].handle(build(port, channel, payload), self.t)
@@ -39,8 +40,13 @@ class Rig:
         logs: list[bytes] = []
         for _ in range(round(seconds / DT)):
             self.t += DT
-            cmd, motors = self.flight.tick(self.t, self.dyn.position, self.dyn.velocity,
-                                           self.dyn.on_ground(), ~self.battery.empty())
+            cmd, motors = self.flight.tick(
+                self.t,
+                self.dyn.position,
+                self.dyn.velocity,
+                self.dyn.on_ground(),
+                ~self.battery.empty(),
+            )
             self.dyn.step(cmd, motors)
             self.battery.step(DT, motors)
             for fw in self.fw:
@@ -51,7 +57,7 @@ class Rig:
         self.send(Port.COMMANDER_GENERIC, 0, struct.pack("<Bffff", 8, *v, 0.0), i)
 
     def hl(self, cmd: int, fmt: str, *args, i: int = 0) -> int:
-        (_, _, payload), = self.send(Port.SETPOINT_HL, 0, struct.pack(fmt, cmd, *args), i)
+        ((_, _, payload),) = self.send(Port.SETPOINT_HL, 0, struct.pack(fmt, cmd, *args), i)
         assert payload[0] == cmd
         return payload[3]
 
@@ -67,27 +73,27 @@ def test_framing():
 
 def test_connect_sequence_answers():
     r = Rig()
-    (_, ch, magic), = r.send(Port.LINKCTRL, 1, b"\x00")
+    ((_, ch, magic),) = r.send(Port.LINKCTRL, 1, b"\x00")
     assert ch == 1 and magic[:18] == b"Bitcraze Crazyflie"
     assert r.send(Port.PLATFORM, 1, b"\x00") == [(Port.PLATFORM, 1, bytes((0, PROTOCOL_VERSION)))]
     assert r.send(Port.LINKCTRL, 0, b"\x00ping1234") == [(Port.LINKCTRL, 0, b"\x00ping1234")]
     assert r.send(Port.MEM, 0, b"\x01") == [(Port.MEM, 0, b"\x01\x00")]
     assert r.send(Port.LOGGING, 1, b"\x05") == [(Port.LOGGING, 1, b"\x05\x00\x00")]
     # log TOC v2: count, CRC, then every item by 16-bit id
-    (_, _, info), = r.send(Port.LOGGING, 0, b"\x03")
+    ((_, _, info),) = r.send(Port.LOGGING, 0, b"\x03")
     cmd, count, crc, max_blocks, max_ops = struct.unpack("<BHIBB", info)
     assert (cmd, count, crc) == (3, len(r.fw[0].log.toc), r.fw[0].log.toc.crc)
     assert (max_blocks, max_ops) == (16, 128)
     names = []
     for ident in range(count):
-        (_, _, item), = r.send(Port.LOGGING, 0, struct.pack("<BH", 2, ident))
+        ((_, _, item),) = r.send(Port.LOGGING, 0, struct.pack("<BH", 2, ident))
         assert struct.unpack("<H", item[1:3])[0] == ident
         group, name, _ = item[4:].split(b"\0")
         names.append(f"{group.decode()}.{name.decode()}")
     for want in ("stateEstimate.x", "stateEstimate.vz", "pm.vbat", "pm.state", "stabilizer.yaw"):
         assert want in names
     # param TOC v2 and reads
-    (_, _, pinfo), = r.send(Port.PARAM, 0, b"\x03")
+    ((_, _, pinfo),) = r.send(Port.PARAM, 0, b"\x03")
     _, pcount, _ = struct.unpack("<BHI", pinfo)
     assert pcount == len(r.fw[0].params.toc)
     est = r.fw[0].params.toc.by_name("stabilizer.estimator")
@@ -100,14 +106,14 @@ def test_param_write_read_only_and_reset_flag():
     r = Rig()
     toc = r.fw[0].params.toc
     vtoff = toc.by_name("hlCommander.vtoff")
-    (_, _, echo), = r.send(Port.PARAM, 2, struct.pack("<Hf", vtoff.ident, 0.25))
+    ((_, _, echo),) = r.send(Port.PARAM, 2, struct.pack("<Hf", vtoff.ident, 0.25))
     assert struct.unpack("<Hf", echo) == (vtoff.ident, 0.25)
     rev = toc.by_name("firmware.revision0")
     before = r.fw[0].params.get("firmware.revision0")
-    (_, _, echo), = r.send(Port.PARAM, 2, struct.pack("<HI", rev.ident, 7))
+    ((_, _, echo),) = r.send(Port.PARAM, 2, struct.pack("<HI", rev.ident, 7))
     assert struct.unpack("<HI", echo)[1] == before  # read-only: unchanged, still answered
     reset = toc.by_name("kalman.resetEstimation")
-    (_, _, echo), = r.send(Port.PARAM, 2, struct.pack("<HB", reset.ident, 1))
+    ((_, _, echo),) = r.send(Port.PARAM, 2, struct.pack("<HB", reset.ident, 1))
     assert echo[2] == 1
     r.run(DT)
     assert r.fw[0].params.get("kalman.resetEstimation") == 0.0
@@ -133,8 +139,8 @@ def test_log_blocks_and_errors():
     assert 9 <= len(logs) <= 11
     body = logs[-1].payload
     assert body[0] == 1
-    value_x, = struct.unpack("<f", body[4:8])
-    value_v, = struct.unpack("<e", body[8:10])
+    (value_x,) = struct.unpack("<f", body[4:8])
+    (value_v,) = struct.unpack("<e", body[8:10])
     assert value_x == pytest.approx(1.0) and value_v == pytest.approx(4.2, abs=0.01)
     stamp = body[1] | body[2] << 8 | body[3] << 16
     assert stamp == pytest.approx(200, abs=25)
@@ -244,7 +250,7 @@ def test_emergency_stops_and_supervisor():
     assert list(r.flight.motors) == [False, False, True]
     r.run(0.6)
     assert list(r.flight.locked) == [True, True, True]
-    (_, _, bits), = r.send(Port.SUPERVISOR, 0, b"\x0c")
+    ((_, _, bits),) = r.send(Port.SUPERVISOR, 0, b"\x0c")
     assert bits[0] == 0x8C and struct.unpack("<H", bits[1:])[0] & (1 << 6)
     assert r.send(Port.SUPERVISOR, 1, b"\x01\x01") == [(Port.SUPERVISOR, 1, bytes((0x81, 0, 0)))]
     assert r.hl(7, "<BBff?f", 0, 0.5, 0.0, True, 1.0) == 1  # its planner still "flies"

@@ -35,8 +35,9 @@ def truth(t: float) -> np.ndarray:
     return P0 + V * t
 
 
-def warm(est: SwarmEstimator, vid: str = "a", n: int = 25, noise: float = 0.0,
-         seed: int = 0) -> float:
+def warm(
+    est: SwarmEstimator, vid: str = "a", n: int = 25, noise: float = 0.0, seed: int = 0
+) -> float:
     """n samples at 50 Hz of a vehicle flying at V, delivered 60 ms late; the last stamp."""
     rng = np.random.default_rng(seed)
     t = 0.0
@@ -68,23 +69,37 @@ BAD_SAMPLES = [
     ("short position", lambda t: (t + 0.02, [1.0, 2.0], None, t + 0.08), Rejection.NON_FINITE),
     ("nan stamp", lambda t: (math.nan, truth(t), None, t + 0.08), Rejection.NON_FINITE),
     ("garbage stamp", lambda t: ("soon", truth(t), None, t + 0.08), Rejection.NON_FINITE),
-    ("nan velocity", lambda t: (t + 0.02, truth(t + 0.02), [0, math.nan, 0], t + 0.08),
-     Rejection.NON_FINITE),
+    (
+        "nan velocity",
+        lambda t: (t + 0.02, truth(t + 0.02), [0, math.nan, 0], t + 0.08),
+        Rejection.NON_FINITE,
+    ),
     ("nan arrival", lambda t: (t + 0.02, truth(t + 0.02), None, math.nan), Rejection.NON_FINITE),
     ("duplicate", lambda t: (t, truth(t), None, t + 0.09), Rejection.DUPLICATE),
-    ("out of order", lambda t: (t - 0.01, truth(t - 0.01), None, t + 0.07),
-     Rejection.OUT_OF_ORDER),
+    ("out of order", lambda t: (t - 0.01, truth(t - 0.01), None, t + 0.07), Rejection.OUT_OF_ORDER),
     ("older than tolerance", lambda t: (t - 0.5, truth(t - 0.5), None, t + 0.07), Rejection.STALE),
     ("arrived too late", lambda t: (t + 0.02, truth(t + 0.02), None, t + 0.62), Rejection.STALE),
-    ("stamped in the future", lambda t: (t + 0.02, truth(t + 0.02), None, t - 0.1),
-     Rejection.FUTURE),
+    (
+        "stamped in the future",
+        lambda t: (t + 0.02, truth(t + 0.02), None, t - 0.1),
+        Rejection.FUTURE,
+    ),
     ("forged far-future stamp", lambda t: (t + 1e6, truth(t), None, t + 0.08), Rejection.FUTURE),
-    ("outlier 0.5 m", lambda t: (t + 0.02, truth(t + 0.02) + np.array([0.5, 0, 0]), None, t + 0.08),
-     Rejection.OUTLIER),
-    ("velocity outlier", lambda t: (t + 0.02, truth(t + 0.02), V + np.array([3.0, 0, 0]), t + 0.08),
-     Rejection.OUTLIER),
-    ("after a silence longer than the timeout", lambda t: (t + 2.0, truth(t + 2), None, t + 2.06),
-     Rejection.ENDED),
+    (
+        "outlier 0.5 m",
+        lambda t: (t + 0.02, truth(t + 0.02) + np.array([0.5, 0, 0]), None, t + 0.08),
+        Rejection.OUTLIER,
+    ),
+    (
+        "velocity outlier",
+        lambda t: (t + 0.02, truth(t + 0.02), V + np.array([3.0, 0, 0]), t + 0.08),
+        Rejection.OUTLIER,
+    ),
+    (
+        "after a silence longer than the timeout",
+        lambda t: (t + 2.0, truth(t + 2), None, t + 2.06),
+        Rejection.ENDED,
+    ),
 ]
 
 
@@ -223,8 +238,9 @@ def test_samples_queued_together_are_fused_in_order(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_vehicle_clock_offset_is_learnt(backend):
     boot = -1000.0  # the vehicle's clock reads local time - 1000 s
-    est = SwarmEstimator(EstimatorSettings(backend=backend, stamp_clock="vehicle",
-                                           link_latency_s=LATENCY))
+    est = SwarmEstimator(
+        EstimatorSettings(backend=backend, stamp_clock="vehicle", link_latency_s=LATENCY)
+    )
     rng = np.random.default_rng(2)
     for k in range(100):
         t = k / 50
@@ -314,8 +330,12 @@ def test_any_stream_keeps_the_state_finite_and_p_symmetric_psd(backend, steps):
     t = 0.0
     for dt, kind, with_v, lat in steps:
         t += dt
-        pos = {"good": truth(t), "outlier": truth(t) + 0.5, "nan": [math.nan] * 3,
-               "far": truth(t) + 1e5}[kind]
+        pos = {
+            "good": truth(t),
+            "outlier": truth(t) + 0.5,
+            "nan": [math.nan] * 3,
+            "far": truth(t) + 1e5,
+        }[kind]
         est.update("a", t, pos, V if with_v else None, received_s=t + lat)
     if "a" not in est.tracks or est.tracks["a"].state is TrackState.EMPTY:
         return

@@ -19,13 +19,18 @@ from gcs.telemetry_faults import DeliveryQueue, FaultInjector, TelemetryFaults
 from gcs.vehicle_model import VehicleModel
 
 DT = 0.01  # truth step, s (telemetry every 2 steps = 50 Hz, planner every 5 = 20 Hz)
-FAULTS = TelemetryFaults(position_sigma_m=0.01, dropout_probability=0.1, latency_s=0.06,
-                         latency_jitter_s=0.01, outlier_probability=0.01,
-                         outlier_magnitude_m=0.5, duplicate_probability=0.02)
+FAULTS = TelemetryFaults(
+    position_sigma_m=0.01,
+    dropout_probability=0.1,
+    latency_s=0.06,
+    latency_jitter_s=0.01,
+    outlier_probability=0.01,
+    outlier_magnitude_m=0.5,
+    duplicate_probability=0.02,
+)
 
 
-def curving_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.5
-                     ) -> np.ndarray:
+def curving_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.5) -> np.ndarray:
     """(steps, n, 3) velocity set points, m/s: curves whose turn rate and speed change every
     1-3 s, a slow vertical weave, saturated at vmax."""
     heading = rng.uniform(-np.pi, np.pi, n)
@@ -46,8 +51,9 @@ def curving_commands(n: int, steps: int, rng: np.random.Generator, vmax: float =
     return out * np.minimum(1.0, vmax / np.maximum(norm, 1e-12))
 
 
-def fly(settings: EstimatorSettings, n: int = 4, seconds: float = 20.0, seed: int = 1
-        ) -> tuple[float, float, SwarmEstimator]:
+def fly(
+    settings: EstimatorSettings, n: int = 4, seconds: float = 20.0, seed: int = 1
+) -> tuple[float, float, SwarmEstimator]:
     """RMS position error (m) at the planner's step times: (filtered, raw newest sample)."""
     rng = np.random.default_rng(seed)
     model = VehicleModel(DT, floor_z=None)
@@ -73,17 +79,22 @@ def fly(settings: EstimatorSettings, n: int = 4, seconds: float = 20.0, seed: in
                 err_f.append(np.linalg.norm(pf - state.position, axis=1))
                 err_r.append(np.linalg.norm(pr - state.position, axis=1))
         state = model.step(state, cmd[k])
-    return (float(np.sqrt(np.mean(np.square(err_f)))),
-            float(np.sqrt(np.mean(np.square(err_r)))), est)
+    return (
+        float(np.sqrt(np.mean(np.square(err_f)))),
+        float(np.sqrt(np.mean(np.square(err_r)))),
+        est,
+    )
 
 
 @pytest.mark.parametrize("backend", ["batch", "filterpy"])
 def test_filter_halves_the_planner_position_error(backend):
     s = EstimatorSettings(backend=backend, stamp_clock="local")
     rms_f, rms_r, est = fly(s)
-    print(f"\n[{backend}] RMS position error at the planner's steps: "
-          f"filtered {rms_f * 100:.2f} cm, raw {rms_r * 100:.2f} cm, "
-          f"ratio {rms_r / rms_f:.1f}")
+    print(
+        f"\n[{backend}] RMS position error at the planner's steps: "
+        f"filtered {rms_f * 100:.2f} cm, raw {rms_r * 100:.2f} cm, "
+        f"ratio {rms_r / rms_f:.1f}"
+    )
     assert rms_r >= 2.0 * rms_f, (rms_f, rms_r)
     tracks = est.tracks.values()
     assert sum(t.rejected[Rejection.OUTLIER] for t in tracks) > 0

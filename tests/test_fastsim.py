@@ -16,15 +16,33 @@ ROOT = Path(__file__).resolve().parents[1]
 ARROW = ROOT / "missions" / "arrow.yaml"
 
 SUMMARY_KEYS = {
-    "vehicles", "goals_total", "goals_reached", "completed", "duration_s", "min_separation_m",
-    "min_obstacle_distance_m", "final_formation_error_m", "reallocations", "distance_flown_m",
+    "vehicles",
+    "goals_total",
+    "goals_reached",
+    "completed",
+    "duration_s",
+    "min_separation_m",
+    "min_obstacle_distance_m",
+    "final_formation_error_m",
+    "reallocations",
+    "distance_flown_m",
 }
 
 
 def test_arrow_mission_is_safe_and_completes(tmp_path: Path) -> None:
     summary_path, log_path = tmp_path / "s.json", tmp_path / "log.jsonl"
-    rc = main(["simulate", "--mission", str(ARROW), "--summary", str(summary_path),
-               "--log", str(log_path), "-q"])
+    rc = main(
+        [
+            "simulate",
+            "--mission",
+            str(ARROW),
+            "--summary",
+            str(summary_path),
+            "--log",
+            str(log_path),
+            "-q",
+        ]
+    )
     assert rc == 0
     s = json.loads(summary_path.read_text())
     assert set(s) >= SUMMARY_KEYS
@@ -37,8 +55,15 @@ def test_arrow_mission_is_safe_and_completes(tmp_path: Path) -> None:
     log = read_log(log_path)
     assert log.header["vehicle_ids"] == [f"uav{i}" for i in range(1, 8)]
     step = next(st for st in log.steps if st["phase"] == "goals")
-    assert {"t", "positions", "velocities", "assign", "formation_error", "min_separation",
-            "min_obstacle_distance"} <= set(step)
+    assert {
+        "t",
+        "positions",
+        "velocities",
+        "assign",
+        "formation_error",
+        "min_separation",
+        "min_obstacle_distance",
+    } <= set(step)
     assert len(step["positions"]) == 7 and sorted(step["assign"]) == list(range(7))
     # Every logged step respects the figures the summary reports.
     assert min(st["min_separation"] for st in log.steps) >= s["min_separation_m"] - 1e-4
@@ -46,8 +71,12 @@ def test_arrow_mission_is_safe_and_completes(tmp_path: Path) -> None:
     out = tmp_path / "report"
     assert main(["report", str(log_path), "--out", str(out)]) == 0
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["fig10_min_separation.png", "fig11_min_obstacle_distance.png",
-                    "fig7_trajectories.png", "fig9_formation_error.png"]
+    assert pngs == [
+        "fig10_min_separation.png",
+        "fig11_min_obstacle_distance.png",
+        "fig7_trajectories.png",
+        "fig9_formation_error.png",
+    ]
     assert all((out / p).stat().st_size > 10_000 for p in pngs)
 
 
@@ -58,8 +87,7 @@ def _reversal_mission(**over: object) -> dict:
         "vehicles": {"count": 7, "origin": [2.0, 3.0], "spacing": 0.6},
         "arena": {"size": [14.0, 8.0, 3.0], "wall_influence": 0.4},
         "formation": {"shape": "arrow", "spacing": 0.6, "altitude": 1.0},
-        "goals": {"points": [[9.0, 4.0, 1.0], [3.0, 4.0, 1.0]], "tolerance": 0.3,
-                  "timeout_s": 120},
+        "goals": {"points": [[9.0, 4.0, 1.0], [3.0, 4.0, 1.0]], "tolerance": 0.3, "timeout_s": 120},
     }
     m.update(over)
     return m
@@ -115,8 +143,9 @@ def test_other_shapes_fly(shape: str) -> None:
 
 def test_ilp_allocation_flies_the_same_mission() -> None:
     base = load_mission(ARROW)
-    m = parse_mission({**base.model_dump(), "control": {**base.control.model_dump(),
-                                                         "allocation": "ilp"}})
+    m = parse_mission(
+        {**base.model_dump(), "control": {**base.control.model_dump(), "allocation": "ilp"}}
+    )
     s = simulate(m).summary
     lap = simulate(base).summary
     assert s["completed"]
@@ -130,8 +159,15 @@ def test_report_on_a_bad_log(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "not a flight log" in capsys.readouterr().err
 
 
-FAULTS = {"position_sigma_m": 0.01, "dropout_probability": 0.1, "outlier_probability": 0.01,
-          "outlier_magnitude_m": 0.5, "latency_s": 0.06, "rate_hz": 50, "seed": 1}
+FAULTS = {
+    "position_sigma_m": 0.01,
+    "dropout_probability": 0.1,
+    "outlier_probability": 0.01,
+    "outlier_magnitude_m": 0.5,
+    "latency_s": 0.06,
+    "rate_hz": 50,
+    "seed": 1,
+}
 
 
 def test_arrow_with_telemetry_faults_and_the_filter_stays_safe() -> None:
@@ -140,8 +176,9 @@ def test_arrow_with_telemetry_faults_and_the_filter_stays_safe() -> None:
     on = simulate(parse_mission({**base, "telemetry_faults": FAULTS})).summary
     assert on["completed"]
     assert on["min_separation_m"] >= 0.2 and on["min_obstacle_distance_m"] >= 0.2
-    off = simulate(parse_mission({**base, "telemetry_faults": FAULTS,
-                                  "estimator": {"enabled": False}})).summary
+    off = simulate(
+        parse_mission({**base, "telemetry_faults": FAULTS, "estimator": {"enabled": False}})
+    ).summary
     # Without the filter the planner steers on late, raw samples with outliers: it flies, but
     # closer to the sphere (documented in docs/estimator.md).
     assert off["min_obstacle_distance_m"] < on["min_obstacle_distance_m"]

@@ -48,8 +48,7 @@ def sample_messages(mav: mavlink.MAVLink) -> list:
         mav.extended_sys_state_encode(0, 2),
         mav.command_ack_encode(400, 0, 0, 0, 255, 190),
         mav.statustext_encode(6, b"hello from the sky"),
-        mav.battery_status_encode(0, 0, 0, 2500, [4100, 4050, 4000] + [65535] * 7, -1, -1, -1,
-                                  64),
+        mav.battery_status_encode(0, 0, 0, 2500, [4100, 4050, 4000] + [65535] * 7, -1, -1, -1, 64),
     ]
 
 
@@ -229,7 +228,13 @@ def test_inbound_decoders_agree_with_pymavlink(v1: bool) -> None:
 def test_local_position_wire_order() -> None:
     # MavlinkVehicle.on_local_position unpacks positionally; pin the order it assumes.
     assert mavlink.MAVLink_local_position_ned_message.ordered_fieldnames == [
-        "time_boot_ms", "x", "y", "z", "vx", "vy", "vz"
+        "time_boot_ms",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
     ]
 
 
@@ -311,7 +316,10 @@ def test_tlog_readable_by_mavlogdump(tmp_path: Path) -> None:
             w.write(pack(mav, m))
     out = subprocess.run(
         [sys.executable, str(MAVLOGDUMP), "--show-types", str(path)],
-        capture_output=True, text=True, timeout=60, check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     ).stdout
     for name in ("HEARTBEAT", "LOCAL_POSITION_NED", "SYS_STATUS", "STATUSTEXT"):
         assert name in out
@@ -325,8 +333,16 @@ def test_endpoints() -> None:
     e = parse_endpoint("serial:///dev/ttyACM0?baud=921600")
     assert (e.path, e.baud) == ("/dev/ttyACM0", 921600)
     assert parse_endpoint("tcp://localhost:5760").host == "localhost"
-    for bad in ("udpin://:14550", "tcp://host", "udpout://h:0", "serial://", "serial:///x?baud=z",
-                "serial:///x?speed=3", "udpin://h:99999", "udp://h:1"):
+    for bad in (
+        "udpin://:14550",
+        "tcp://host",
+        "udpout://h:0",
+        "serial://",
+        "serial:///x?baud=z",
+        "serial:///x?speed=3",
+        "udpin://h:99999",
+        "udp://h:1",
+    ):
         with pytest.raises(ValueError):
             parse_endpoint(bad)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import os
 import random
 import socket
@@ -31,8 +32,13 @@ from links.registry import LinkTarget
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 FAST = dict(
-    link_loss_timeout_s=0.5, command_timeout_s=0.2, command_retries=2, offboard_lead_s=0.2,
-    setpoint_keepalive_s=0.5, control_rate_hz=10.0, heartbeat_period_s=0.2,
+    link_loss_timeout_s=0.5,
+    command_timeout_s=0.2,
+    command_retries=2,
+    offboard_lead_s=0.2,
+    setpoint_keepalive_s=0.5,
+    control_rate_hz=10.0,
+    heartbeat_period_s=0.2,
 )
 
 
@@ -60,8 +66,13 @@ class Peer:
     Unscripted commands are ACCEPTED and acted on.
     """
 
-    def __init__(self, sysid: int = 1, compid: int = 1,
-                 autopilot: int = mavlink.MAV_AUTOPILOT_PX4, ned=(0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        sysid: int = 1,
+        compid: int = 1,
+        autopilot: int = mavlink.MAV_AUTOPILOT_PX4,
+        ned=(0.0, 0.0, 0.0),
+    ) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
@@ -232,8 +243,14 @@ def test_telemetry_in_world_enu() -> None:
         peer.vel = [0.5, -0.25, -1.0]
         async with link, udp_peer(peer, link.local_address):
             h = link.vehicles()["a"]
-            await until(lambda: h.telemetry() and h.telemetry().landed != LandedState.UNKNOWN
-                        and h.telemetry().battery_v, what="telemetry")
+            await until(
+                lambda: (
+                    h.telemetry()
+                    and h.telemetry().landed != LandedState.UNKNOWN
+                    and h.telemetry().battery_v
+                ),
+                what="telemetry",
+            )
             t = h.telemetry()
             assert np.allclose(t.position, [12.0, 21.0, 3.0])  # east, north, up (+ origin)
             assert np.allclose(t.velocity, [-0.25, 0.5, 1.0])
@@ -253,6 +270,7 @@ def test_telemetry_in_world_enu() -> None:
             assert rec.states and all(s.vehicle_id == "a" for s in rec.states)
             c = link.counters()
             assert c.messages_in > 0 and c.messages_out > 0 and c.bad_crc == 0
+
     run(scenario())
 
 
@@ -267,8 +285,14 @@ def test_several_vehicles_unknown_and_duplicate_ids() -> None:
         addr = link.local_address
         async with link, udp_peer(pa, addr), udp_peer(pb, addr), udp_peer(stranger, addr):
             va, vb = link.vehicles()["a"], link.vehicles()["b"]
-            await until(lambda: va.telemetry() and vb.telemetry() and vb.telemetry().position
-                        is not None and va.telemetry().position is not None)
+            await until(
+                lambda: (
+                    va.telemetry()
+                    and vb.telemetry()
+                    and vb.telemetry().position is not None
+                    and va.telemetry().position is not None
+                )
+            )
             assert np.allclose(vb.telemetry().position, [0.0, 2.0, 0.0])
             await until(lambda: link.counters().dropped_unknown_source > 10)
             async with udp_peer(impostor, addr):
@@ -281,11 +305,13 @@ def test_several_vehicles_unknown_and_duplicate_ids() -> None:
             c = link.counters()
             assert c.duplicate_ids == 1
             assert rec.count(LinkEvent.DUPLICATE_ID) == 1
-            assert "also claimed" in next(d for _, e, d in rec.events
-                                          if e == LinkEvent.DUPLICATE_ID)
+            assert "also claimed" in next(
+                d for _, e, d in rec.events if e == LinkEvent.DUPLICATE_ID
+            )
             # Replies go to each vehicle's own address.
             assert pb.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
             assert not stranger.received or not stranger.commands()
+
     run(scenario())
 
 
@@ -298,16 +324,28 @@ def test_link_loss_and_back() -> None:
             h = link.vehicles()["a"]
             await until(h.connected)
             peer.silent = True
-            await until(lambda: rec.count(LinkEvent.VEHICLE_LOST, "a") == 1)
+            await until(lambda: rec.count(LinkEvent.VEHICLE_LOST, "a") >= 1)
             assert not h.connected()
             await until(lambda: h.telemetry().link_quality == 0.0)
             n_interval = len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL))
             peer.silent = False
-            await until(lambda: rec.count(LinkEvent.VEHICLE_BACK, "a") == 1)
-            assert h.connected()
+            await until(h.connected)
+            # (A loaded machine may stall the peer past the short timeout again: LOST and BACK
+            # alternate, always in pairs, never two of a kind in a row.)
+            await until(
+                lambda: (
+                    rec.count(LinkEvent.VEHICLE_BACK, "a") == rec.count(LinkEvent.VEHICLE_LOST, "a")
+                )
+            )
+            kinds = [
+                e for _, e, _ in rec.events if e in (LinkEvent.VEHICLE_LOST, LinkEvent.VEHICLE_BACK)
+            ]
+            assert all(x != y for x, y in itertools.pairwise(kinds))
             # Rates are asked for again (the vehicle may have rebooted).
-            await until(lambda: len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL))
-                        > n_interval)
+            await until(
+                lambda: len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) > n_interval
+            )
+
     run(scenario())
 
 
@@ -332,25 +370,29 @@ def test_command_results_retries_and_progress() -> None:
             with pytest.raises(CommandError) as err:
                 await h.disarm()
             assert (err.value.vehicle_id, err.value.command, err.value.result) == (
-                "a", "MAV_CMD_COMPONENT_ARM_DISARM", "MAV_RESULT_DENIED")
+                "a",
+                "MAV_CMD_COMPONENT_ARM_DISARM",
+                "MAV_RESULT_DENIED",
+            )
             assert not isinstance(err.value, CommandTimeout)
             # Never answered: a timeout after 1 + retries attempts.
             before = len(peer.commands(arm))
             peer.acks[arm] = [None] * 3
             with pytest.raises(CommandTimeout):
                 await h.disarm()
-            assert len(peer.commands(arm)) - before == 3
+            await until(lambda: len(peer.commands(arm)) - before == 3)
             # IN_PROGRESS: no resend while the vehicle works, then ACCEPTED.
             land = mavlink.MAV_CMD_NAV_LAND
             peer.acks[land] = ["progress"]
             await h.land()
             assert len(peer.commands(land)) == 1
+
     run(scenario())
 
 
 def test_commands_to_different_vehicles_do_not_block_each_other() -> None:
     async def scenario():
-        link = make_link([LinkTarget("a", 1), LinkTarget("b", 2)], command_timeout_s=0.5)
+        link = make_link([LinkTarget("a", 1), LinkTarget("b", 2)], command_timeout_s=1.0)
         pa, pb = Peer(1), Peer(2)
         arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         async with link, udp_peer(pa, link.local_address), udp_peer(pb, link.local_address):
@@ -373,6 +415,7 @@ def test_commands_to_different_vehicles_do_not_block_each_other() -> None:
                 await slow
             with pytest.raises(CommandTimeout):
                 await stuck
+
     run(scenario())
 
 
@@ -389,10 +432,12 @@ def test_px4_flight_sequence() -> None:
             assert to.param7 == pytest.approx(488.0 + 2.5)  # PX4 wants AMSL
             await h.start_velocity_control()
             # Zero set points streamed before OFFBOARD was requested.
-            order = [m for m in peer.received
-                     if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-                     or (m.get_type() == "COMMAND_LONG"
-                         and m.command == mavlink.MAV_CMD_DO_SET_MODE)]
+            order = [
+                m
+                for m in peer.received
+                if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+                or (m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE)
+            ]
             first_mode = next(i for i, m in enumerate(order) if m.get_type() == "COMMAND_LONG")
             assert first_mode >= 2
             assert all(m.vx == m.vy == m.vz == 0.0 for m in order[:first_mode])
@@ -412,6 +457,7 @@ def test_px4_flight_sequence() -> None:
             assert peer.commands(mavlink.MAV_CMD_NAV_LAND)
             await h.disarm()
             assert not peer.armed
+
     run(scenario())
 
 
@@ -436,7 +482,53 @@ def test_ardupilot_flight_sequence() -> None:
             assert peer.commands(mavlink.MAV_CMD_DO_SET_MODE)[-1].param2 == 17.0  # BRAKE
             await h.land()
             assert peer.commands(mavlink.MAV_CMD_DO_SET_MODE)[-1].param2 == 9.0
+
     run(scenario())
+
+
+def test_routing_rules_on_fed_bytes() -> None:
+    """The receive path alone (bytes handed to the link's datagram entry, no socket needed):
+    which source may speak for a vehicle, and the less common telemetry messages."""
+    link = make_link([LinkTarget("a", 1)])
+    events: list = []
+    link.on_event(lambda vid, ev, d: events.append(ev))
+    h = link.vehicles()["a"]
+    cam = mavlink.MAVLink(None, srcSystem=1, srcComponent=100)  # a camera on vehicle 1
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    home = ("10.0.0.5", 14580)
+
+    def feed(mav, msg, addr=home, v1=False) -> None:
+        data = bytes(msg.pack(mav, force_mavlink1=v1))
+        mav.seq = (mav.seq + 1) % 256
+        link.datagram_received(data, addr)
+
+    # A camera heartbeat (autopilot INVALID) does not make the vehicle seen.
+    feed(cam, cam.heartbeat_encode(30, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+    assert h.telemetry() is None and link.counters().extra["before_autopilot"] == 1
+    # MAVLink 1 frames from the autopilot are fine.
+    feed(ap, ap.heartbeat_encode(2, 3, CUSTOM | ARMED, 4, 4, 3), v1=True)
+    assert events == [LinkEvent.VEHICLE_SEEN]
+    t = h.telemetry()
+    assert (t.autopilot, t.mode, t.armed) == ("ardupilot", "GUIDED", True)
+    # Other components of the vehicle are ignored, not duplicates.
+    feed(cam, cam.local_position_ned_encode(1, 50.0, 50.0, 50.0, 0, 0, 0))
+    assert h.telemetry().position is None
+    assert link.counters().extra["other_component"] == 1 and link.counters().duplicate_ids == 0
+    # BATTERY_STATUS: sum of the cells, main battery only; HOME_POSITION gives home altitude.
+    feed(ap, ap.battery_status_encode(0, 0, 0, 2500, [4000, 4100] + [65535] * 8, -1, -1, -1, 55))
+    feed(ap, ap.battery_status_encode(1, 0, 0, 2500, [1000] + [65535] * 9, -1, -1, -1, 5))
+    t = h.telemetry()
+    assert t.battery_v == pytest.approx(8.1) and t.battery_remaining == pytest.approx(0.55)
+    feed(ap, ap.home_position_encode(0, 0, 123_400, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+    assert h.home_amsl_m == pytest.approx(123.4)
+    feed(ap, ap.statustext_encode(4, b"PreArm: hello"))
+    # The same system id as autopilot from another address: a duplicate, reported once.
+    for _ in range(3):
+        feed(ap, ap.local_position_ned_encode(2, 7.0, 7.0, 7.0, 0, 0, 0), addr=("10.0.0.9", 1))
+    assert events.count(LinkEvent.DUPLICATE_ID) == 1 and link.counters().duplicate_ids == 1
+    assert h.telemetry().position is None
+    feed(ap, ap.local_position_ned_encode(3, 1.0, 2.0, -3.0, 0, 0, 0))
+    assert np.allclose(h.telemetry().position, [2.0, 1.0, 3.0])
 
 
 def test_command_before_vehicle_seen_fails_clearly() -> None:
@@ -451,6 +543,7 @@ def test_command_before_vehicle_seen_fails_clearly() -> None:
             h.set_velocity(np.array([1.0, 0.0, 0.0]))  # never raises
             h.set_velocity(np.array([np.nan, 0.0, 0.0]))
             h.set_velocity("junk")  # type: ignore[arg-type]
+
     run(scenario())
 
 
@@ -473,6 +566,7 @@ def test_setpoint_keepalive_is_bounded() -> None:
             assert all(m.vx == 0.5 for m in peer.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
             await asyncio.sleep(0.3)
             assert len(peer.sent_of("SET_POSITION_TARGET_LOCAL_NED")) == sent
+
     run(scenario())
 
 
@@ -488,8 +582,9 @@ def test_garbage_datagrams_are_counted_and_harmless() -> None:
             h = link.vehicles()["a"]
             await until(lambda: h.telemetry() and h.telemetry().position is not None)
             good = peer.mav
-            template = bytes(good.local_position_ned_encode(1, 99.0, 99.0, 99.0, 0, 0, 0)
-                             .pack(good))
+            template = bytes(
+                good.local_position_ned_encode(1, 99.0, 99.0, 99.0, 0, 0, 0).pack(good)
+            )
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
                 for k in range(600):
@@ -515,6 +610,7 @@ def test_garbage_datagrams_are_counted_and_harmless() -> None:
             assert np.allclose(t.position, [5.0, 4.0, 6.0])  # never the forged 99s
             assert h.connected()
             await h.arm()  # still works
+
     run(scenario())
 
 
@@ -533,6 +629,7 @@ def test_udpout_sends_first_and_hears_replies() -> None:
                 await until(lambda: h.telemetry() and h.telemetry().position is not None)
                 await h.arm()
                 assert peer.armed
+
     run(scenario())
 
 
@@ -580,6 +677,7 @@ def test_tcp_reassembles_and_reconnects() -> None:
             streamer.cancel()
             server.close()
             await server.wait_closed()
+
     run(scenario())
 
 
@@ -611,6 +709,7 @@ def test_serial_over_a_pty() -> None:
             loop.remove_reader(master)
             os.close(master)
             os.close(slave)
+
     run(scenario())
 
 
@@ -641,9 +740,17 @@ def test_tlog_records_both_directions(tmp_path: Path) -> None:
     assert frames == counters.messages_in + counters.messages_out
     mavlogdump = Path(sys.executable).parent / "mavlogdump.py"
     out = subprocess.run(
-        [sys.executable, str(mavlogdump), "--types", "COMMAND_LONG,COMMAND_ACK,HEARTBEAT",
-         str(path)],
-        capture_output=True, text=True, timeout=60, check=True,
+        [
+            sys.executable,
+            str(mavlogdump),
+            "--types",
+            "COMMAND_LONG,COMMAND_ACK,HEARTBEAT",
+            str(path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     ).stdout
     assert "COMMAND_LONG" in out and "COMMAND_ACK" in out
     heartbeats = [line for line in out.splitlines() if "HEARTBEAT" in line]

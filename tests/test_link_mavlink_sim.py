@@ -83,12 +83,24 @@ def test_two_vehicles_fly_on_one_port() -> None:
         link.on_event(lambda vid, ev, _d: events.append((vid, ev)))
         async with link:
             port = link.local_address[1]
-            sim = SimSwarm([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], [1, 2], gcs_ports=[port, port],
-                           local_base_port=0, position_ready_s=0.2)
+            sim = SimSwarm(
+                [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]],
+                [1, 2],
+                gcs_ports=[port, port],
+                local_base_port=0,
+                position_ready_s=0.2,
+            )
             async with sim:
                 a, b = link.vehicles()["a"], link.vehicles()["b"]
-                await until(lambda: a.telemetry() and b.telemetry() and pos(a) is not None
-                            and pos(b) is not None, what="telemetry from both")
+                await until(
+                    lambda: (
+                        a.telemetry()
+                        and b.telemetry()
+                        and pos(a) is not None
+                        and pos(b) is not None
+                    ),
+                    what="telemetry from both",
+                )
                 assert np.allclose(pos(a), sim.true_position(1), atol=0.05)
                 assert np.allclose(pos(b), sim.true_position(2), atol=0.05)
                 assert a.telemetry().autopilot == "px4" and a.telemetry().mode == "HOLD"
@@ -112,16 +124,21 @@ def test_two_vehicles_fly_on_one_port() -> None:
                 await asyncio.gather(a.hold(), b.hold())
                 await until(lambda: a.telemetry().mode == "HOLD")
                 await asyncio.gather(a.land(), b.land())
-                await until(lambda: a.telemetry().landed == LandedState.ON_GROUND
-                            and b.telemetry().landed == LandedState.ON_GROUND, timeout=15.0,
-                            what="landing")
+                await until(
+                    lambda: (
+                        a.telemetry().landed == LandedState.ON_GROUND
+                        and b.telemetry().landed == LandedState.ON_GROUND
+                    ),
+                    timeout=15.0,
+                    what="landing",
+                )
                 assert pos(a)[2] < 0.1 and pos(b)[2] < 0.1
 
                 sim.silence(2)
-                await until(lambda: (("b", LinkEvent.VEHICLE_LOST) in events), what="lost")
+                await until(lambda: ("b", LinkEvent.VEHICLE_LOST) in events, what="lost")
                 assert not b.connected() and a.connected()
                 sim.silence(2, False)
-                await until(lambda: (("b", LinkEvent.VEHICLE_BACK) in events), what="back")
+                await until(lambda: ("b", LinkEvent.VEHICLE_BACK) in events, what="back")
                 assert b.connected()
         c = link.counters()
         assert c.bad_crc == 0 and c.bad_frames == 0 and c.duplicate_ids == 0
@@ -178,20 +195,29 @@ def garbage(rng: random.Random, frames: deque) -> bytes:
 def test_fuzz_while_flying() -> None:
     async def scenario():
         rng = random.Random(2024)
-        link: MavlinkLink = open_mavlink_link("udpin://127.0.0.1:0", [LinkTarget("a", 1)],
-                                              **OPTIONS)
+        link: MavlinkLink = open_mavlink_link(
+            "udpin://127.0.0.1:0", [LinkTarget("a", 1)], **OPTIONS
+        )
         snapshots: list[tuple[float, np.ndarray]] = []
-        link.on_state(lambda s: s.position is not None
-                      and snapshots.append((s.received_s, s.position.copy())))
+        link.on_state(
+            lambda s: s.position is not None and snapshots.append((s.received_s, s.position.copy()))
+        )
         loop = asyncio.get_running_loop()
         async with link:
             radio_t, radio = await loop.create_datagram_endpoint(
-                lambda: NoisyRadio(link.local_address), local_addr=("127.0.0.1", 0))
+                lambda: NoisyRadio(link.local_address), local_addr=("127.0.0.1", 0)
+            )
             stranger_t, _ = await loop.create_datagram_endpoint(
-                asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0))
+                asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0)
+            )
             radio_port = radio_t.get_extra_info("sockname")[1]
-            sim = SimSwarm([[1.0, 1.0, 0.0]], [1], gcs_ports=[radio_port], local_base_port=0,
-                           position_ready_s=0.2)
+            sim = SimSwarm(
+                [[1.0, 1.0, 0.0]],
+                [1],
+                gcs_ports=[radio_port],
+                local_base_port=0,
+                position_ready_s=0.2,
+            )
             truth: list[tuple[float, np.ndarray]] = []
 
             async def record_truth():
@@ -226,8 +252,11 @@ def test_fuzz_while_flying() -> None:
                     await stream_velocity([(a, (0.4, -0.3, 0.0))], 2.0)
                     await fuzzer
                     await a.land()
-                    await until(lambda: a.telemetry().landed == LandedState.ON_GROUND,
-                                timeout=15.0, what="landing")
+                    await until(
+                        lambda: a.telemetry().landed == LandedState.ON_GROUND,
+                        timeout=15.0,
+                        what="landing",
+                    )
                     recorder.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await recorder

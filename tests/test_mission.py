@@ -69,7 +69,10 @@ def test_missing_file() -> None:
 def test_cli_answers_one_line_no_traceback(name: str) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "gcs.cli", "simulate", "--mission", str(BROKEN / name), "-q"],
-        capture_output=True, text=True, timeout=60, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

@@ -39,21 +39,28 @@ async def eventually(check: Callable[[], Awaitable[bool]], timeout: float, what:
 
 async def fly() -> None:
     port = free_udp_port()
-    async with SimSwarm([[0.0, 0.0, 0.0]], gcs_ports=[port], local_base_port=0,
-                        position_ready_s=0.5) as swarm:
+    async with SimSwarm(
+        [[0.0, 0.0, 0.0]], gcs_ports=[port], local_base_port=0, position_ready_s=0.5
+    ) as swarm:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mav:
             await mav.add_any_connection(swarm.endpoints()[0].uri)
             system = await mav.first_autopilot(10.0)
             assert system is not None, "MAVSDK found no autopilot"
             telemetry, action, offboard = (
-                TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+                TelemetryAsync(system),
+                ActionAsync(system),
+                OffboardAsync(system),
             )
 
             async def healthy() -> bool:
                 h = await telemetry.health()
-                return bool(h.is_global_position_ok and h.is_local_position_ok
-                            and h.is_home_position_ok and h.is_armable)
+                return bool(
+                    h.is_global_position_ok
+                    and h.is_local_position_ok
+                    and h.is_home_position_ok
+                    and h.is_armable
+                )
 
             await eventually(healthy, 15.0, "MAVSDK to see a healthy, armable vehicle")
             position = await telemetry.position()

@@ -12,6 +12,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.vehicle_model import VehicleModel
@@ -78,8 +80,15 @@ class Harness:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         return self.command(M.MAV_CMD_DO_SET_MODE, base, state.main_mode, state.sub_mode, i=i)[0]
 
-    def setpoint(self, mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), yaw=0.0,
-                 frame=M.MAV_FRAME_LOCAL_NED, i: int = 0) -> None:
+    def setpoint(
+        self,
+        mask: int,
+        pos=(0.0, 0.0, 0.0),
+        vel=(0.0, 0.0, 0.0),
+        yaw=0.0,
+        frame=M.MAV_FRAME_LOCAL_NED,
+        i: int = 0,
+    ) -> None:
         msg = M.MAVLink_set_position_target_local_ned_message(
             0, self.sysid(i), 1, frame, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0
         )
@@ -200,6 +209,34 @@ def test_takeoff_refused_disarmed_then_climbs_and_lands_and_auto_disarms():
     h.run(1.0)
     assert not h.vehicle().armed
     assert h.latest("EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_takeoff_while_flying_higher_does_not_descend():
+    h = Harness()
+    h.arm_and_take_off(2.0)
+    h.param_set("MIS_TAKEOFF_ALT", 1.0)
+    assert h.command(M.MAV_CMD_NAV_TAKEOFF, *([NAN] * 7))[0] == M.MAV_RESULT_ACCEPTED
+    h.run(2.0)
+    assert h.vehicle().nav == NavState.AUTO_LOITER
+    assert h.position()[2] == pytest.approx(2.0, abs=0.05)
+
+
+def test_return_to_launch_climbs_returns_and_lands_at_home():
+    h = Harness(params={"RTL_RETURN_ALT": 2.0})
+    h.arm_and_take_off(1.0)
+    h.stream(0.3, POS_ONLY, pos=(0.0, 0.0, -1.0))
+    assert h.set_mode(NavState.OFFBOARD) == M.MAV_RESULT_ACCEPTED
+    h.stream(6.0, POS_ONLY, pos=(3.0, 0.0, -1.0))  # 3 m north
+    assert h.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)[0] == M.MAV_RESULT_ACCEPTED
+    peak = 0.0
+    for _ in range(300):
+        h.run(0.1)
+        peak = max(peak, h.position()[2])
+        if not h.vehicle().armed:
+            break
+    assert peak == pytest.approx(2.0, abs=0.1)
+    np.testing.assert_allclose(h.position(), [0.0, 0.0, 0.0], atol=0.1)
+    assert h.vehicle().nav == NavState.AUTO_RTL
 
 
 def test_preflight_auto_disarm_when_no_takeoff():
@@ -354,9 +391,9 @@ def test_parameters_list_read_set_and_bytewise_ints():
     assert h.vehicle().params["COM_OBL_RC_ACT"] == 4
     h.param_set("COM_OBL_RC_ACT", 3.0)  # a C-cast sender: rounded, not reinterpreted
     assert h.vehicle().params["COM_OBL_RC_ACT"] == 3
-    assert h.param_set("MAV_SYS_ID", 9.0).param_value == struct.unpack(
-        "<f", struct.pack("<i", 1)
-    )[0]  # read-only: the reply carries the value still in force
+    assert (
+        h.param_set("MAV_SYS_ID", 9.0).param_value == struct.unpack("<f", struct.pack("<i", 1))[0]
+    )  # read-only: the reply carries the value still in force
 
 
 def test_param_change_changes_the_offboard_loss_timeout():
@@ -472,3 +509,73 @@ def test_garbage_is_dropped_by_the_parser():
     (hb,) = parser.feed(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs))
     assert hb.get_type() == "HEARTBEAT"
     assert parser.counters.bad_frames + parser.counters.resets > 0
+
+
+_f32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
+_commands = st.sampled_from(
+    [
+        M.MAV_CMD_COMPONENT_ARM_DISARM,
+        M.MAV_CMD_NAV_TAKEOFF,
+        M.MAV_CMD_NAV_LAND,
+        M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        M.MAV_CMD_DO_SET_MODE,
+        M.MAV_CMD_DO_SET_HOME,
+        M.MAV_CMD_DO_FLIGHTTERMINATION,
+        M.MAV_CMD_SET_MESSAGE_INTERVAL,
+        M.MAV_CMD_GET_MESSAGE_INTERVAL,
+        M.MAV_CMD_REQUEST_MESSAGE,
+        M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+        M.MAV_CMD_GET_HOME_POSITION,
+        0,
+        65535,
+    ]
+)
+_messages = st.one_of(
+    st.builds(
+        lambda c, p: M.MAVLink_command_long_message(1, 1, c, 0, *p),
+        _commands,
+        st.lists(_f32, min_size=7, max_size=7),
+    ),
+    st.builds(
+        lambda c, f, p, x, y, z: M.MAVLink_command_int_message(1, 1, f, c, 0, 0, *p, x, y, z),
+        _commands,
+        st.integers(0, 21),
+        st.lists(_f32, min_size=4, max_size=4),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(-(2**31), 2**31 - 1),
+        _f32,
+    ),
+    st.builds(
+        lambda f, m, v: M.MAVLink_set_position_target_local_ned_message(0, 1, 1, f, m, *v),
+        st.integers(0, 21),
+        st.integers(0, 65535),
+        st.lists(_f32, min_size=11, max_size=11),
+    ),
+    st.builds(
+        lambda b, c: M.MAVLink_set_mode_message(1, b, c),
+        st.integers(0, 255),
+        st.integers(0, 2**32 - 1),
+    ),
+    st.builds(
+        lambda n, v, t: M.MAVLink_param_set_message(1, 1, n.encode(), v, t),
+        st.sampled_from([p.name for p in PX4_PARAMS] + ["BOGUS"]),
+        _f32,
+        st.integers(0, 10),
+    ),
+    st.builds(
+        lambda i: M.MAVLink_param_request_read_message(1, 1, b"", i), st.integers(-32768, 32767)
+    ),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_messages, min_size=1, max_size=12))
+def test_any_sequence_of_wellformed_messages_with_wild_values_is_survived(msgs):
+    h = Harness(position_ready_s=0.0)
+    h.run(0.05)
+    for msg in msgs:
+        h.send(msg)  # replies are packed and parsed again inside: they must be encodable
+        h.run(0.05)
+    h.run(0.5)
+    assert np.isfinite(h.core.state.position).all()
+    assert h.position()[2] >= 0.0

@@ -81,12 +81,18 @@ class Ground(asyncio.DatagramProtocol):
         self.transport.sendto(data, ("127.0.0.1", port))
 
     def of(self, msg_type: str, sysid: int | None = None) -> list[M.MAVLink_message]:
-        return [m for _, m in self.heard
-                if m.get_type() == msg_type and sysid in (None, m.get_srcSystem())]
+        return [
+            m
+            for _, m in self.heard
+            if m.get_type() == msg_type and sysid in (None, m.get_srcSystem())
+        ]
 
     async def ack(self, command: int, sysid: int, timeout: float = 3.0) -> M.MAVLink_message:
-        await until(lambda: any(a.command == command for a in self.of("COMMAND_ACK", sysid)),
-                    timeout, f"ACK of {command} from {sysid}")
+        await until(
+            lambda: any(a.command == command for a in self.of("COMMAND_ACK", sysid)),
+            timeout,
+            f"ACK of {command} from {sysid}",
+        )
         return [a for a in self.of("COMMAND_ACK", sysid) if a.command == command][-1]
 
     async def command(self, port: int, sysid: int, command: int, *params: float):
@@ -105,13 +111,16 @@ def test_port_plan_follows_px4_multi_vehicle_sitl():
 def test_heartbeat_and_telemetry_reach_the_configured_gcs_port():
     async def scenario():
         ground = await Ground.open()
-        swarm = SimSwarm([[1.0, 2.0, 0.0]], [5], gcs_ports=[ground.port], local_base_port=0,
-                         position_ready_s=0.3)
+        swarm = SimSwarm(
+            [[1.0, 2.0, 0.0]], [5], gcs_ports=[ground.port], local_base_port=0, position_ready_s=0.3
+        )
         async with swarm:
             (ep,) = swarm.endpoints()
             assert ep.system_id == 5 and ep.uri == f"udpin://127.0.0.1:{ground.port}"
-            await until(lambda: ground.of("HEARTBEAT", 5) and ground.of("LOCAL_POSITION_NED", 5),
-                        what="heartbeat and position")
+            await until(
+                lambda: ground.of("HEARTBEAT", 5) and ground.of("LOCAL_POSITION_NED", 5),
+                what="heartbeat and position",
+            )
             hb = ground.of("HEARTBEAT", 5)[0]
             assert (hb.autopilot, hb.type) == (M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR)
             assert hb.get_srcComponent() == M.MAV_COMP_ID_AUTOPILOT1
@@ -127,8 +136,9 @@ def test_heartbeat_and_telemetry_reach_the_configured_gcs_port():
 def test_arming_refused_before_position_then_accepted():
     async def scenario():
         ground = await Ground.open()
-        async with SimSwarm([[0, 0, 0]], gcs_ports=[ground.port], local_base_port=0,
-                            position_ready_s=1.0) as swarm:
+        async with SimSwarm(
+            [[0, 0, 0]], gcs_ports=[ground.port], local_base_port=0, position_ready_s=1.0
+        ) as swarm:
             port = swarm.endpoints()[0].local_port
             ack = await ground.command(port, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -198,14 +208,20 @@ def test_shared_port_routes_by_system_id():
     async def scenario():
         ground = await Ground.open()
         positions = [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
-        async with SimSwarm(positions, shared_port=True, gcs_ports=[ground.port],
-                            local_base_port=0, position_ready_s=0.2) as swarm:
+        async with SimSwarm(
+            positions,
+            shared_port=True,
+            gcs_ports=[ground.port],
+            local_base_port=0,
+            position_ready_s=0.2,
+        ) as swarm:
             eps = swarm.endpoints()
             assert [e.system_id for e in eps] == [1, 2, 3]
             assert len({(e.local_port, e.uri) for e in eps}) == 1
             port = eps[0].local_port
-            await until(lambda: all(ground.of("HEARTBEAT", s) for s in (1, 2, 3)),
-                        what="three heartbeats")
+            await until(
+                lambda: all(ground.of("HEARTBEAT", s) for s in (1, 2, 3)), what="three heartbeats"
+            )
             await until(lambda: all(ground.of("LOCAL_POSITION_NED", s) for s in (1, 2, 3)))
             ack = await ground.command(port, 2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert ack.result == M.MAV_RESULT_ACCEPTED
@@ -222,16 +238,18 @@ def test_shared_port_routes_by_system_id():
 def test_each_vehicle_has_its_own_port_pair():
     async def scenario():
         g0, g1 = await Ground.open(), await Ground.open()
-        async with SimSwarm([[0, 0, 0], [1, 1, 0]], [11, 12], gcs_ports=[g0.port, g1.port],
-                            local_base_port=0) as swarm:
+        async with SimSwarm(
+            [[0, 0, 0], [1, 1, 0]], [11, 12], gcs_ports=[g0.port, g1.port], local_base_port=0
+        ) as swarm:
             e0, e1 = swarm.endpoints()
             assert e0.local_port != e1.local_port
             await until(lambda: g0.of("HEARTBEAT") and g1.of("HEARTBEAT"), what="heartbeats")
             await asyncio.sleep(0.2)
             assert {m.get_srcSystem() for _, m in g0.heard} == {11}
             assert {m.get_srcSystem() for _, m in g1.heard} == {12}
-            ack = await g1.command(e1.local_port, 12, M.MAV_CMD_REQUEST_MESSAGE,
-                                   M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            ack = await g1.command(
+                e1.local_port, 12, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            )
             assert ack.result == M.MAV_RESULT_ACCEPTED and g1.of("AUTOPILOT_VERSION", 12)
         g0.close()
         g1.close()
@@ -296,9 +314,23 @@ def test_run_sim_prints_endpoints_and_stops_cleanly():
 
 def test_cli_runs_until_sigint_and_exits_zero():
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.mavlink", "--vehicles", "2", "--local-port", "0",
-         "--gcs-port", "0", "--param", "COM_OF_LOSS_T=0.5"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "sim.mavlink",
+            "--vehicles",
+            "2",
+            "--local-port",
+            "0",
+            "--gcs-port",
+            "0",
+            "--param",
+            "COM_OF_LOSS_T=0.5",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
@@ -315,6 +347,9 @@ def test_cli_runs_until_sigint_and_exits_zero():
 def test_cli_rejects_unknown_parameters():
     proc = subprocess.run(
         [sys.executable, "-m", "sim.mavlink", "--local-port", "0", "--param", "NOPE=1"],
-        cwd=ROOT, capture_output=True, text=True, timeout=30,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert proc.returncode == 2 and "NOPE" in proc.stderr

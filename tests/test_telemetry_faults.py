@@ -30,12 +30,19 @@ def test_clean_link_delivers_the_truth_at_once():
 
 
 def test_same_seed_same_deliveries_and_common_random_numbers():
-    f = TelemetryFaults(position_sigma_m=0.01, dropout_probability=0.2, latency_s=0.05,
-                        latency_jitter_s=0.02, outlier_probability=0.1, outlier_magnitude_m=0.5,
-                        duplicate_probability=0.1)
+    f = TelemetryFaults(
+        position_sigma_m=0.01,
+        dropout_probability=0.2,
+        latency_s=0.05,
+        latency_jitter_s=0.02,
+        outlier_probability=0.1,
+        outlier_magnitude_m=0.5,
+        duplicate_probability=0.1,
+    )
     a, b = many(f, 50, seed=3), many(f, 50, seed=3)
-    assert [[(d.deliver_at_s, d.vehicle, tuple(d.position)) for d in s] for s in a] == \
-        [[(d.deliver_at_s, d.vehicle, tuple(d.position)) for d in s] for s in b]
+    assert [[(d.deliver_at_s, d.vehicle, tuple(d.position)) for d in s] for s in a] == [
+        [(d.deliver_at_s, d.vehicle, tuple(d.position)) for d in s] for s in b
+    ]
     # The same draw with no dropouts: every sample delivered in a also comes, identical, here.
     c = many(TelemetryFaults(**{**f.__dict__, "dropout_probability": 0.0}), 50, seed=3)
     for sa, sc in zip(a, c, strict=True):
@@ -45,8 +52,14 @@ def test_same_seed_same_deliveries_and_common_random_numbers():
 
 
 def test_each_fault_at_its_rate():
-    f = TelemetryFaults(position_sigma_m=0.01, velocity_sigma_mps=0.05, dropout_probability=0.1,
-                        latency_s=0.06, latency_jitter_s=0.01, duplicate_probability=0.05)
+    f = TelemetryFaults(
+        position_sigma_m=0.01,
+        velocity_sigma_mps=0.05,
+        dropout_probability=0.1,
+        latency_s=0.06,
+        latency_jitter_s=0.01,
+        duplicate_probability=0.05,
+    )
     steps = many(f, 3000)
     firsts = [d for s in steps for d in s if not d.duplicate]
     dups = [d for s in steps for d in s if d.duplicate]
@@ -121,12 +134,26 @@ _prob = st.floats(0.0, 1.0)
 
 
 @settings(max_examples=50, deadline=None)
-@given(drop=_prob, dup=_prob, out=_prob, lat=st.floats(0.0, 1.0), jit=st.floats(0.0, 1.0),
-       n=st.integers(0, 6), seed=st.integers(0, 2**32 - 1), stamp=st.floats(-1e6, 1e6))
+@given(
+    drop=_prob,
+    dup=_prob,
+    out=_prob,
+    lat=st.floats(0.0, 1.0),
+    jit=st.floats(0.0, 1.0),
+    n=st.integers(0, 6),
+    seed=st.integers(0, 2**32 - 1),
+    stamp=st.floats(-1e6, 1e6),
+)
 def test_deliveries_are_never_early_nor_more_than_twice(drop, dup, out, lat, jit, n, seed, stamp):
-    f = TelemetryFaults(position_sigma_m=0.01, dropout_probability=drop, latency_s=lat,
-                        latency_jitter_s=jit, outlier_probability=out, outlier_magnitude_m=0.5,
-                        duplicate_probability=dup)
+    f = TelemetryFaults(
+        position_sigma_m=0.01,
+        dropout_probability=drop,
+        latency_s=lat,
+        latency_jitter_s=jit,
+        outlier_probability=out,
+        outlier_magnitude_m=0.5,
+        duplicate_probability=dup,
+    )
     pos = np.random.default_rng(seed).uniform(-5, 5, (n, 3))
     res = FaultInjector(f, np.random.default_rng(seed)).apply(stamp, pos)
     assert len(res) <= 2 * n

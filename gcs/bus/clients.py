@@ -12,6 +12,7 @@ there: publishing into an empty bus would silently go nowhere, so the call raise
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Callable
 
@@ -174,9 +175,8 @@ async def _wait_queryable(querier: zenoh.Querier, wait_s: float) -> None:
     listener = querier.declare_matching_listener(on_status)
     try:
         if not querier.matching_status.matching:
-            try:
+            # On timeout, query anyway: the answer (none) says what happened.
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(matched.wait(), wait_s)
-            except TimeoutError:
-                pass  # query anyway: the answer (none) says what happened
     finally:
         listener.undeclare()

@@ -31,9 +31,7 @@ _IDENT = re.compile(IDENT_PATTERN)
 def validate_ident(value: str, what: str = "identifier") -> str:
     """Return ``value`` if it can be one key chunk, else raise ValueError naming ``what``."""
     if not isinstance(value, str) or not _IDENT.match(value):
-        raise ValueError(
-            f"invalid {what} {value!r}: expected 1-64 characters from [A-Za-z0-9_.-]"
-        )
+        raise ValueError(f"invalid {what} {value!r}: expected 1-64 characters from [A-Za-z0-9_.-]")
     return value
 
 

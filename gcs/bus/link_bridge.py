@@ -21,6 +21,7 @@ threads and hand over with ``call_soon_threadsafe`` (see :mod:`gcs.bus.handoff`)
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -164,6 +165,11 @@ class LinkBridge:
     def vehicle_ids(self) -> list[str]:
         return list(self._vehicles)
 
+    @property
+    def pending_states(self) -> int:
+        """Snapshots held back by the rate limit, waiting for their publication slot."""
+        return sum(1 for v in self._vehicles.values() if v.pending is not None)
+
     # declarations
 
     def _add_vehicle(self, vid: str, handle: VehicleHandle, uri: str) -> _Vehicle | None:
@@ -184,7 +190,8 @@ class LinkBridge:
             handle=handle,
             state_pub=QOS_TELEMETRY.publisher(s, self.keys.state(vid)),
             setpoint_sub=s.declare_subscriber(
-                self.keys.setpoint(vid), lambda sample, vid=vid: self._on_setpoint_sample(vid, sample)
+                self.keys.setpoint(vid),
+                lambda sample, vid=vid: self._on_setpoint_sample(vid, sample),
             ),
             cmd_queryable=s.declare_queryable(
                 self.keys.cmd(vid), lambda query, vid=vid: self._on_query(vid, query)
@@ -235,13 +242,19 @@ class LinkBridge:
         try:
             connected = bool(v.handle.connected())
             msg = VehicleState.from_telemetry(
-                snapshot, seq=v.seq, sent_s=self._wall(), connected=connected  # type: ignore[arg-type]
+                snapshot,
+                seq=v.seq,
+                sent_s=self._wall(),
+                connected=connected,  # type: ignore[arg-type]
             )
         except Exception as e:  # non-finite or absurd values from the link
             self.counters.count_drop("invalid_telemetry", self.keys.state(v.vehicle_id))
             self._log.warning(
-                f"telemetry:{v.vehicle_id}", "bridge %s: not publishing %s: %s",
-                self.name, v.vehicle_id, str(e)[:200],
+                f"telemetry:{v.vehicle_id}",
+                "bridge %s: not publishing %s: %s",
+                self.name,
+                v.vehicle_id,
+                str(e)[:200],
             )
             return
         v.seq += 1
@@ -293,8 +306,11 @@ class LinkBridge:
         except Exception:
             raw = b""
         if self._handoff is None or not self._handoff.call(self._start_command, vid, query, raw):
-            _reply(query, self.keys.cmd(vid), _result(vid, "unknown", "", CommandStatus.ERROR,
-                                                     "link bridge is shutting down"))
+            _reply(
+                query,
+                self.keys.cmd(vid),
+                _result(vid, "unknown", "", CommandStatus.ERROR, "link bridge is shutting down"),
+            )
 
     def _start_command(self, vid: str, query: zenoh.Query, raw: bytes) -> None:
         key = self.keys.cmd(vid)
@@ -307,8 +323,17 @@ class LinkBridge:
             return
         v = self._vehicles.get(vid)
         if v is None or self._closed:
-            _reply(query, key, _result(vid, cmd.command.value, cmd.request_id,
-                                       CommandStatus.ERROR, "link bridge is shutting down"))
+            _reply(
+                query,
+                key,
+                _result(
+                    vid,
+                    cmd.command.value,
+                    cmd.request_id,
+                    CommandStatus.ERROR,
+                    "link bridge is shutting down",
+                ),
+            )
             return
         task = asyncio.get_running_loop().create_task(self._run_command(v, cmd, query))
         v.commands.add(task)
@@ -332,8 +357,11 @@ class LinkBridge:
             status, detail = CommandStatus.ERROR, f"link failure: {type(e).__name__}: {e}"
         finally:
             self.commands_served += 1
-            _reply(query, self.keys.cmd(v.vehicle_id),
-                   _result(v.vehicle_id, cmd.command.value, cmd.request_id, status, detail))
+            _reply(
+                query,
+                self.keys.cmd(v.vehicle_id),
+                _result(v.vehicle_id, cmd.command.value, cmd.request_id, status, detail),
+            )
 
     # events (loop thread)
 
@@ -355,8 +383,13 @@ class LinkBridge:
         if self._events_pub is None:
             return
         try:
-            ev = BusEvent(event=kind, vehicle_id=vid, detail=detail[:1024], source=self.name,
-                          sent_s=self._wall())
+            ev = BusEvent(
+                event=kind,
+                vehicle_id=vid,
+                detail=detail[:1024],
+                source=self.name,
+                sent_s=self._wall(),
+            )
         except Exception:
             self.counters.count_drop("invalid_event")
             return
@@ -381,10 +414,16 @@ async def _invoke(handle: VehicleHandle, cmd: Command) -> None:
         await handle.emergency_stop()
 
 
-def _result(vid: str, command: str, request_id: str, status: CommandStatus,
-            detail: str) -> CommandResult:
-    return CommandResult(vehicle_id=vid, command=command[:64], request_id=request_id[:64],
-                         status=status, detail=detail[:1024])
+def _result(
+    vid: str, command: str, request_id: str, status: CommandStatus, detail: str
+) -> CommandResult:
+    return CommandResult(
+        vehicle_id=vid,
+        command=command[:64],
+        request_id=request_id[:64],
+        status=status,
+        detail=detail[:1024],
+    )
 
 
 def _reply(query: zenoh.Query, key: str, result: CommandResult) -> None:
@@ -393,10 +432,8 @@ def _reply(query: zenoh.Query, key: str, result: CommandResult) -> None:
     except Exception as e:  # the querier gave up (timeout) or the session closed
         log.debug("command reply on %s not sent: %s", key, e)
     finally:
-        try:
+        with contextlib.suppress(Exception):
             query.drop()
-        except Exception:
-            pass
 
 
 def _undeclare(entity: object) -> None:

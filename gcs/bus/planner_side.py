@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import inspect
 import logging
 import time
@@ -111,8 +112,9 @@ class StatusService:
             _reply_err(query, "no status yet")
             return
         try:
-            query.reply(self.keys.status_query, encode(status),
-                        encoding=zenoh.Encoding.APPLICATION_JSON)
+            query.reply(
+                self.keys.status_query, encode(status), encoding=zenoh.Encoding.APPLICATION_JSON
+            )
         except Exception as e:
             log.debug("status reply not sent: %s", e)
         finally:
@@ -238,8 +240,13 @@ class EventPublisher:
         if self._pub is None:
             return
         try:
-            ev = BusEvent(event=event, vehicle_id=vehicle_id, detail=detail[:1024],
-                          source=self.source, sent_s=self._wall())
+            ev = BusEvent(
+                event=event,
+                vehicle_id=vehicle_id,
+                detail=detail[:1024],
+                source=self.source,
+                sent_s=self._wall(),
+            )
             self._pub.put(encode(ev))
             self.counters.count_published()
         except Exception as e:
@@ -301,7 +308,5 @@ def _reply_err(query: zenoh.Query, message: str) -> None:
 
 
 def _drop(query: zenoh.Query) -> None:
-    try:
+    with contextlib.suppress(Exception):
         query.drop()
-    except Exception:
-        pass

@@ -18,6 +18,7 @@ so the supervisor cannot tell it from a link's own handle:
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import threading
 import time
@@ -104,8 +105,10 @@ class BusVehicleHandle(VehicleHandle):
         except Exception as e:  # NaN, wrong shape, absurd speed
             fleet.counters.count_drop("invalid_setpoint")
             fleet.log.warning(
-                f"setpoint:{self.vehicle_id}", "set point for %s dropped: %s",
-                self.vehicle_id, str(e)[:200],
+                f"setpoint:{self.vehicle_id}",
+                "set point for %s dropped: %s",
+                self.vehicle_id,
+                str(e)[:200],
             )
             return
         self._setpoint_seq += 1
@@ -299,8 +302,12 @@ class BusFleet:
         """
         name = command.value
         try:
-            cmd = Command(command=command, altitude_m=altitude_m,
-                          request_id=uuid.uuid4().hex[:16], sent_s=self.wall())
+            cmd = Command(
+                command=command,
+                altitude_m=altitude_m,
+                request_id=uuid.uuid4().hex[:16],
+                sent_s=self.wall(),
+            )
         except Exception as e:
             raise CommandError(vehicle_id, name, f"invalid request: {e}") from None
         loop = asyncio.get_running_loop()
@@ -323,16 +330,13 @@ class BusFleet:
                 value = f"error:unreadable reply: {e}"
             except Exception as e:
                 value = f"error:{e!r}"
-            try:
+            # RuntimeError: the loop closed while the reply was in flight.
+            with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(settle, value)
-            except RuntimeError:  # loop closed while the reply was in flight
-                pass
 
         def on_done() -> None:
-            try:
+            with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(settle, "done")
-            except RuntimeError:
-                pass
 
         try:
             self._session.get(
@@ -346,8 +350,9 @@ class BusFleet:
             )
             outcome = await asyncio.wait_for(done, self.command_timeout_s + 1.0)
         except TimeoutError:
-            raise CommandTimeout(vehicle_id, name,
-                                 f"no reply within {self.command_timeout_s:g} s") from None
+            raise CommandTimeout(
+                vehicle_id, name, f"no reply within {self.command_timeout_s:g} s"
+            ) from None
         except zenoh.ZError as e:
             raise CommandError(vehicle_id, name, f"bus error: {e}") from None
         if isinstance(outcome, CommandResult):
@@ -355,9 +360,14 @@ class BusFleet:
         elapsed = self.monotonic() - started
         if outcome == "done" or outcome == "error:Timeout":
             if elapsed >= 0.95 * self.command_timeout_s:
-                raise CommandTimeout(vehicle_id, name,
-                                     f"no reply within {self.command_timeout_s:g} s")
-            raise CommandError(vehicle_id, name, "no link bridge serves this vehicle")
+                raise CommandTimeout(
+                    vehicle_id, name, f"no reply within {self.command_timeout_s:g} s"
+                )
+            raise CommandError(
+                vehicle_id,
+                name,
+                "no reply: no link bridge serves this vehicle (or access control denied the query)",
+            )
         raise CommandError(vehicle_id, name, outcome.removeprefix("error:"))
 
 

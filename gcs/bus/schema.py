@@ -19,8 +19,14 @@ import json
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
-from pydantic import model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
 from gcs.bus.keys import IDENT_PATTERN
 from links.base import LandedState, VehicleTelemetry
@@ -327,9 +333,7 @@ def _envelope(raw: bytes | bytearray | memoryview | str) -> tuple[bytes | str, d
     if isinstance(raw, memoryview | bytearray):
         raw = bytes(raw)
     if len(raw) > MAX_PAYLOAD_BYTES:
-        raise PayloadError(
-            PayloadErrorKind.TOO_LARGE, f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}"
-        )
+        raise PayloadError(PayloadErrorKind.TOO_LARGE, f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}")
     try:
         obj = json.loads(raw, parse_constant=_reject_constant)
     except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, huge ints

@@ -8,6 +8,7 @@ lines (pipes, logs, tests). :func:`watch` wires it to a session.
 from __future__ import annotations
 
 import asyncio
+import logging
 import sys
 import time
 from collections import deque
@@ -26,8 +27,6 @@ from gcs.bus.schema import BusEvent, SwarmStatus, VehicleState
 from gcs.bus.session import SessionOptions, open_session_async
 
 __all__ = ["WatchModel", "watch"]
-
-import logging
 
 log = logging.getLogger(__name__)
 
@@ -139,9 +138,21 @@ class WatchModel:
         return lines
 
     def renderable(self) -> Group:
-        table = Table(title=f"{self.keys.prefix}  (bridges: {', '.join(sorted(self.links)) or '-'})")
-        for col in ("vehicle", "link", "position m ENU", "velocity m/s", "battery", "armed",
-                    "mode", "landed", "lq", "autopilot", "age s"):
+        bridges = ", ".join(sorted(self.links)) or "-"
+        table = Table(title=f"{self.keys.prefix}  (bridges: {bridges})")
+        for col in (
+            "vehicle",
+            "link",
+            "position m ENU",
+            "velocity m/s",
+            "battery",
+            "armed",
+            "mode",
+            "landed",
+            "lq",
+            "autopilot",
+            "age s",
+        ):
             table.add_column(col)
         now = self.monotonic()
         for vid in sorted(set(self.states) | set(self.alive)):
@@ -155,9 +166,17 @@ class WatchModel:
             if s.battery_remaining is not None:
                 batt += f" {s.battery_remaining * 100:.0f}%"
             table.add_row(
-                vid, link, _vec(s.position), _vec(s.velocity), batt,
-                "yes" if s.armed else "no", s.mode, s.landed.value, f"{s.link_quality:.2f}",
-                s.autopilot, f"{now - self.received_s[vid]:.2f}",
+                vid,
+                link,
+                _vec(s.position),
+                _vec(s.velocity),
+                batt,
+                "yes" if s.armed else "no",
+                s.mode,
+                s.landed.value,
+                f"{s.link_quality:.2f}",
+                s.autopilot,
+                f"{now - self.received_s[vid]:.2f}",
             )
         parts: list[object] = [table, Text(self.status_line())]
         parts += [Text(self.event_line(e), style="yellow") for e in self.events]
@@ -250,14 +269,18 @@ async def watch(
         end = None if duration_s is None else loop.time() + duration_s
         if plain:
             while end is None or loop.time() < end:
-                await asyncio.sleep(period if end is None else max(0.0, min(period, end - loop.time())))
+                left = period if end is None else max(0.0, min(period, end - loop.time()))
+                await asyncio.sleep(left)
                 for line in m.take_plain_lines():
                     print(line, file=out, flush=True)
         else:
             console = Console(file=out)
             with Live(m.renderable(), console=console, refresh_per_second=refresh_hz) as live:
-                while end is None or loop.time() < end:
-                    await asyncio.sleep(period)
+                try:
+                    while end is None or loop.time() < end:
+                        await asyncio.sleep(period)
+                        live.update(m.renderable())
+                finally:  # leave the newest picture on screen, also after Ctrl-C
                     live.update(m.renderable())
     finally:
         for e in entities:

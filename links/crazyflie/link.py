@@ -64,6 +64,7 @@ class CrazyflieLink(Link):
         self._lost = False
         self._dead = False
         self._open = False
+        self._closing = False
         self._watchdog: asyncio.Task[None] | None = None
         self._pending_lock = threading.Lock()
         self._pending: tuple[int, dict[str, float], float] | None = None
@@ -217,6 +218,8 @@ class CrazyflieLink(Link):
         self._call(self._cflib_lost, _first_line(msg))
 
     def _cflib_lost(self, detail: str) -> None:
+        if self._closing:
+            return
         self._dead = True
         self._vehicle.on_lost()
         if not self._lost:
@@ -280,7 +283,11 @@ class CrazyflieLink(Link):
         cf, self.cf = self.cf, None
         if cf is None:
             return
+        self._closing = True
         try:
+            # cflib's ping thread first: if it sends while close_link closes the UDP socket, the
+            # driver's error callback makes that thread join itself (a race in cflib 0.1.34).
+            await asyncio.to_thread(cf.link_statistics.stop)
             await asyncio.to_thread(cf.close_link)
         except Exception as e:  # closing must not raise; cflib's threads may already be gone
             log.warning("closing %s: %s", self.uri, e)

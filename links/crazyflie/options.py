@@ -18,7 +18,7 @@ class CrazyflieLinkOptions:
     """Attributes:
     log_period_ms: telemetry log block period (10..2550 ms, multiple of 10; 20 = 50 Hz).
     keepalive_s: the keep-alive re-sends a set point when none went out for this long
-        (<= 0.2 s keeps the firmware's 0.5 s watchdog far away).
+        (at most 0.2 s, which keeps the firmware's 0.5 s watchdog far away).
     setpoint_hold_s: how long the keep-alive repeats the planner's last set point; after that it
         sends zero velocity (hover) until the planner speaks again.
     loss_timeout_s: no packet for this long -> ``VEHICLE_LOST``.
@@ -60,8 +60,8 @@ class CrazyflieLinkOptions:
                 f"option log_period_ms: expected a multiple of 10 in 10..2550, "
                 f"got {self.log_period_ms}"
             )
-        if not 0 < self.keepalive_s <= 0.4:
-            raise ValueError(f"option keepalive_s: expected 0 < s <= 0.4, got {self.keepalive_s}")
+        if not 0 < self.keepalive_s <= 0.2:
+            raise ValueError(f"option keepalive_s: expected 0 < s <= 0.2, got {self.keepalive_s}")
         for name in ("setpoint_hold_s", "loss_timeout_s", "connect_timeout_s",
                      "command_timeout_s", "takeoff_velocity_mps", "land_velocity_mps",
                      "min_maneuver_s", "settle_timeout_s", "position_tolerance_m",

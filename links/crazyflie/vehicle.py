@@ -107,7 +107,11 @@ class CrazyflieVehicle(VehicleHandle):
         await self._arming(False)
 
     async def takeoff(self, altitude_m: float) -> None:
-        """High-level take-off to ``altitude_m`` above the current altitude; returns at altitude."""
+        """Climb to ``altitude_m`` above the take-off point and hold; returns at that altitude.
+
+        From the ground: high-level take-off. Already flying: a high-level go-to straight up or
+        down to that altitude (the firmware refuses a take-off while its planner flies).
+        """
         what = "takeoff"
         if not (np.isfinite(altitude_m) and altitude_m > 0):
             raise CommandError(self.vehicle_id, what, f"bad altitude {altitude_m!r} m")
@@ -118,15 +122,21 @@ class CrazyflieVehicle(VehicleHandle):
                 self.vehicle_id, what, f"cannot fly (supervisor.info=0x{info.bits:02x})"
             )
         opts = self._link.options
-        z0 = self._z_cf()
-        self._ground_z_cf = z0 if self.mode == "IDLE" else self._ground_z_cf
-        target = z0 + float(altitude_m)
-        duration = max(float(altitude_m) / opts.takeoff_velocity_mps, opts.min_maneuver_s)
+        airborne = self.mode in ("HIGH_LEVEL", "HOLD", "VELOCITY")
+        x, y, z0 = self._position_cf()
+        if not airborne:
+            self._ground_z_cf = z0
+        target = self._ground_z_cf + float(altitude_m)
+        duration = max(abs(target - z0) / opts.takeoff_velocity_mps, opts.min_maneuver_s)
         self._leave_velocity_mode()
-        await self._high_level(
-            what, HL_TAKEOFF_2, lambda hlc: hlc.takeoff(target, duration, yaw=None),
-            retried_refusal_ok=True,
-        )
+        if airborne:
+            cmd = HL_GO_TO_2 if self._link.protocol_version >= 8 else HL_GO_TO
+            await self._high_level(what, cmd, lambda hlc: hlc.go_to(x, y, target, 0.0, duration))
+        else:
+            await self._high_level(
+                what, HL_TAKEOFF_2, lambda hlc: hlc.takeoff(target, duration, yaw=None),
+                retried_refusal_ok=True,
+            )
         self.mode = "TAKEOFF"
         tol = opts.position_tolerance_m
         try:

@@ -10,10 +10,13 @@ altitude). Arming and disarming are the same on every autopilot and live in the 
 from __future__ import annotations
 
 import abc
+import asyncio
+import contextlib
 import math
 from collections.abc import Awaitable, Callable
 from typing import Protocol
 
+from links.base import CommandError
 from links.mavlink.messages import mavlink
 
 __all__ = [
@@ -47,6 +50,23 @@ class VehicleOps(Protocol):
     @property
     def home_amsl_m(self) -> float | None:
         """Home altitude above mean sea level, m, when the vehicle has reported it."""
+
+
+async def _home_amsl(v: VehicleOps, wait_s: float = 3.0) -> float:
+    """Home altitude (AMSL, m): known already, or requested (HOME_POSITION) and awaited."""
+    if v.home_amsl_m is not None:
+        return v.home_amsl_m
+    with contextlib.suppress(CommandError):
+        await v.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                        float(mavlink.MAVLINK_MSG_ID_HOME_POSITION))
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + wait_s
+    while v.home_amsl_m is None and loop.time() < deadline:
+        await asyncio.sleep(0.05)
+    if v.home_amsl_m is None:
+        raise CommandError(getattr(v, "vehicle_id", "?"), "MAV_CMD_NAV_TAKEOFF",
+                           "home position unknown (no HOME_POSITION or GLOBAL_POSITION_INT)")
+    return v.home_amsl_m
 
 
 class AutopilotStrategy(abc.ABC):
@@ -144,10 +164,11 @@ class PX4(AutopilotStrategy):
         await v.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, float(main), float(sub))
 
     async def takeoff(self, v: VehicleOps, altitude_m: float) -> None:
-        # PX4 reads param7 as AMSL; NaN makes it use MIS_TAKEOFF_ALT instead.
-        home = v.home_amsl_m
-        alt = home + altitude_m if home is not None else NAN
-        await v.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, 0.0, 0.0, NAN, NAN, NAN, alt)
+        # PX4 reads param7 as AMSL, and NaN would make it climb to MIS_TAKEOFF_ALT (2.5 m by
+        # default: through the ceiling of a small room). So home must be known: ask for it.
+        home = await _home_amsl(v)
+        await v.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, 0.0, 0.0, NAN, NAN, NAN,
+                        home + altitude_m)
 
     async def start_velocity_control(self, v: VehicleOps) -> None:
         await v.with_zero_velocity_stream(
@@ -170,6 +191,8 @@ class ArduPilotCopter(AutopilotStrategy):
     """ArduPilot (Copter numbering): GUIDED (4) for take-off and velocity control, LAND (9),
     BRAKE (17) to hold.
 
+    Mode numbers are ArduCopter's; ArduPlane and Rover number their modes differently and
+    would need their own strategy (every ArduPilot vehicle gets this one for now).
     Hold uses BRAKE rather than LOITER because LOITER takes pilot stick input (throttle
     included) and a GCS-only swarm has no sticks; BRAKE holds position until the next mode.
     """

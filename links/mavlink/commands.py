@@ -118,9 +118,7 @@ class CommandChannel:
             raise CommandTimeout(
                 self.vehicle_id, name, f"no final answer after IN_PROGRESS {pending.progress}%"
             )
-        raise CommandTimeout(
-            self.vehicle_id, name, f"no answer after {self.retries + 1} attempts"
-        )
+        raise CommandTimeout(self.vehicle_id, name, f"no answer after {self.retries + 1} attempts")
 
     def on_ack(self, command: int, result: int, progress: int) -> None:
         """Route one COMMAND_ACK (already checked to come from this vehicle, for us)."""

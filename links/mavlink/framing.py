@@ -214,13 +214,25 @@ class FrameParser:
             c.frames += 1
             if hl == HEADER_V2:
                 frames.append(
-                    (msgid, data[i + 5], data[i + 6], data[i + 4], data[i + hl : crc_at],
-                     data[i:end])
+                    (
+                        msgid,
+                        data[i + 5],
+                        data[i + 6],
+                        data[i + 4],
+                        data[i + hl : crc_at],
+                        data[i:end],
+                    )
                 )
             else:
                 frames.append(
-                    (msgid, data[i + 3], data[i + 4], data[i + 2], data[i + hl : crc_at],
-                     data[i:end])
+                    (
+                        msgid,
+                        data[i + 3],
+                        data[i + 4],
+                        data[i + 2],
+                        data[i + hl : crc_at],
+                        data[i:end],
+                    )
                 )
             i = end
         if final:

@@ -82,18 +82,27 @@ class MavlinkLink(Link):
     def _add_target(self, t: LinkTarget) -> None:
         sid = t.system_id
         if sid is None or not 1 <= sid <= 255:
-            raise ValueError(f"vehicle {t.vehicle_id!r}: MAVLink needs a system_id 1..255, "
-                             f"got {sid!r}")
+            raise ValueError(
+                f"vehicle {t.vehicle_id!r}: MAVLink needs a system_id 1..255, got {sid!r}"
+            )
         if sid in self._by_sysid:
-            raise ValueError(f"vehicles {self._by_sysid[sid].vehicle_id!r} and "
-                             f"{t.vehicle_id!r} share system id {sid} on {self.uri}")
+            raise ValueError(
+                f"vehicles {self._by_sysid[sid].vehicle_id!r} and "
+                f"{t.vehicle_id!r} share system id {sid} on {self.uri}"
+            )
         if t.vehicle_id in self._vehicles:
             raise ValueError(f"vehicle id {t.vehicle_id!r} appears twice on {self.uri}")
         if sid == self.options.gcs_system_id:
             raise ValueError(f"vehicle {t.vehicle_id!r}: system id {sid} is the GCS's own")
         v = MavlinkVehicle(
-            t.vehicle_id, sid, self.options, self._encoder, self._send_to, self._inbound,
-            self._clock, None,
+            t.vehicle_id,
+            sid,
+            self.options,
+            self._encoder,
+            self._send_to,
+            self._inbound,
+            self._clock,
+            None,
         )
         self._by_sysid[sid] = v
         self._vehicles[t.vehicle_id] = v
@@ -147,8 +156,11 @@ class MavlinkLink(Link):
         pc = self._pc
         extra = dict(self._c.extra)
         extra.update(
-            junk_bytes=pc.junk_bytes, truncated=pc.truncated, unknown_msgid=pc.unknown_msgid,
-            bad_flags=pc.bad_flags, signed_unverified=pc.signed_unverified,
+            junk_bytes=pc.junk_bytes,
+            truncated=pc.truncated,
+            unknown_msgid=pc.unknown_msgid,
+            bad_flags=pc.bad_flags,
+            signed_unverified=pc.signed_unverified,
             send_errors=self._transport.send_errors,
         )
         return replace(self._c, bad_crc=pc.bad_crc, bad_frames=pc.bad_frames, extra=extra)
@@ -206,9 +218,9 @@ class MavlinkLink(Link):
             if handler is not None:
                 try:
                     handler(payload, now)
-                except Exception:  # a decoder bug must not stop the reader
-                    self._count("decode_errors")
-                    log.exception("%s: decoding message %d failed", v.vehicle_id, msgid)
+                except Exception:  # a decoder or callback bug must not stop the reader
+                    self._count("handler_errors")
+                    log.exception("%s: handling message %d failed", v.vehicle_id, msgid)
 
     def _claims_autopilot(self, msgid: int, compid: int, payload: bytes) -> bool:
         if compid == COMP_AUTOPILOT:
@@ -231,13 +243,22 @@ class MavlinkLink(Link):
             first = v.owner_addr is None
             if not first:
                 self._count("owner_changed")
-                log.warning("%s: lost vehicle now heard from %s comp %d (was %s comp %s)",
-                            v.vehicle_id, addr, compid, v.owner_addr, v.owner_comp)
+                log.warning(
+                    "%s: lost vehicle now heard from %s comp %d (was %s comp %s)",
+                    v.vehicle_id,
+                    addr,
+                    compid,
+                    v.owner_addr,
+                    v.owner_comp,
+                )
             v.owner_addr, v.owner_comp = addr, compid
             v.rogues.discard((addr, compid))
             if first:
-                self._emit_event(v.vehicle_id, LinkEvent.VEHICLE_SEEN,
-                                 f"system {v.system_id} comp {compid} at {addr}")
+                self._emit_event(
+                    v.vehicle_id,
+                    LinkEvent.VEHICLE_SEEN,
+                    f"system {v.system_id} comp {compid} at {addr}",
+                )
                 self._request_rates(v)
             return True
         if claims:
@@ -245,8 +266,10 @@ class MavlinkLink(Link):
             if key not in v.rogues:
                 v.rogues.add(key)
                 self._c.duplicate_ids += 1
-                detail = (f"system id {v.system_id} also claimed by comp {compid} at {addr}; "
-                          f"keeping comp {v.owner_comp} at {v.owner_addr}")
+                detail = (
+                    f"system id {v.system_id} also claimed by comp {compid} at {addr}; "
+                    f"keeping comp {v.owner_comp} at {v.owner_addr}"
+                )
                 log.warning("%s: %s", v.vehicle_id, detail)
                 self._emit_event(v.vehicle_id, LinkEvent.DUPLICATE_ID, detail)
             self._count("duplicate_dropped")
@@ -294,8 +317,7 @@ class MavlinkLink(Link):
             await v.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msgid), 1e6 / hz)
         except CommandError as e:
             self._count("interval_refused")
-            log.warning("%s: message %d at %.1f Hz not set: %s", v.vehicle_id, msgid, hz,
-                        e.result)
+            log.warning("%s: message %d at %.1f Hz not set: %s", v.vehicle_id, msgid, hz, e.result)
             if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 v.expected_position_hz = 0.0  # judge link quality by the observed peak rate
         else:
@@ -335,7 +357,8 @@ class MavlinkLink(Link):
                 if v.owner_addr is not None and not v.lost and now - v.last_heard > timeout:
                     v.lost = True
                     v.stop_setpoints()
-                    self._emit_event(v.vehicle_id, LinkEvent.VEHICLE_LOST,
-                                     f"silent for {now - v.last_heard:.2f} s")
-
-
+                    self._emit_event(
+                        v.vehicle_id,
+                        LinkEvent.VEHICLE_LOST,
+                        f"silent for {now - v.last_heard:.2f} s",
+                    )

@@ -109,8 +109,12 @@ class Encoder:
         """A GCS HEARTBEAT (type GCS, autopilot INVALID, state ACTIVE)."""
         return self.pack(
             mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                mavlink.MAV_STATE_ACTIVE, 3,
+                mavlink.MAV_TYPE_GCS,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
             )
         )
 
@@ -140,8 +144,21 @@ class Encoder:
         """SET_POSITION_TARGET_LOCAL_NED, velocity only, MAV_FRAME_LOCAL_NED, m/s NED."""
         return self.pack(
             mavlink.MAVLink_set_position_target_local_ned_message(
-                time_boot_ms & 0xFFFFFFFF, target_system, target_component,
-                mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK,
-                0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0,
+                time_boot_ms & 0xFFFFFFFF,
+                target_system,
+                target_component,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                VELOCITY_ONLY_MASK,
+                0.0,
+                0.0,
+                0.0,
+                vn,
+                ve,
+                vd,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
             )
         )

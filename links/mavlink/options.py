@@ -109,8 +109,12 @@ class MavlinkOptions:
 
     def __post_init__(self) -> None:
         positive = (
-            "link_loss_timeout_s", "control_rate_hz", "setpoint_keepalive_s",
-            "position_rate_hz", "heartbeat_period_s", "command_timeout_s",
+            "link_loss_timeout_s",
+            "control_rate_hz",
+            "setpoint_keepalive_s",
+            "position_rate_hz",
+            "heartbeat_period_s",
+            "command_timeout_s",
             "in_progress_timeout_s",
         )
         for name in positive:
@@ -129,12 +133,14 @@ class MavlinkOptions:
             if not isinstance(value, int) or not 1 <= value <= 255:
                 raise ValueError(f"option {name}: expected an integer 1..255, got {value!r}")
         if not isinstance(self.command_retries, int) or self.command_retries < 0:
-            raise ValueError(f"option command_retries: expected an integer >= 0, "
-                             f"got {self.command_retries!r}")
+            raise ValueError(
+                f"option command_retries: expected an integer >= 0, got {self.command_retries!r}"
+            )
         for msgid, hz in self.message_rates_hz.items():
             if not isinstance(msgid, int) or not (isinstance(hz, (int, float)) and hz > 0):
-                raise ValueError(f"option message_rates_hz: expected msgid -> positive Hz, "
-                                 f"got {msgid!r}: {hz!r}")
+                raise ValueError(
+                    f"option message_rates_hz: expected msgid -> positive Hz, got {msgid!r}: {hz!r}"
+                )
         if self.tlog is not None and not callable(getattr(self.tlog, "write", None)):
             raise ValueError("option tlog: expected a writer with write(frame: bytes)")
 

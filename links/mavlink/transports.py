@@ -208,6 +208,15 @@ class TcpTransport(Transport):
         """Try once to connect (returns either way), then keep reconnecting in the background."""
         first = asyncio.get_running_loop().create_future()
         self._task = asyncio.create_task(self._run(receiver, first), name=f"mavlink {self.key}")
+
+        def crashed(task: asyncio.Task) -> None:
+            if not first.done():
+                if task.cancelled():
+                    first.cancel()
+                else:
+                    first.set_exception(task.exception() or RuntimeError("tcp task ended"))
+
+        self._task.add_done_callback(crashed)
         await asyncio.shield(first)
 
     async def _run(self, receiver: Receiver, first: asyncio.Future) -> None:
@@ -219,15 +228,20 @@ class TcpTransport(Transport):
                 transport, _ = await asyncio.wait_for(
                     loop.create_connection(
                         lambda lost=lost: _StreamProtocol(receiver, self.key, lost),
-                        self.endpoint.host, self.endpoint.port,
+                        self.endpoint.host,
+                        self.endpoint.port,
                     ),
                     self.CONNECT_TIMEOUT_S,
                 )
             except (OSError, asyncio.TimeoutError) as e:
                 log.debug("tcp %s:%s: %s", self.endpoint.host, self.endpoint.port, e)
                 if not first.done():
-                    log.warning("tcp %s:%s not reachable yet (%s); retrying in the background",
-                                self.endpoint.host, self.endpoint.port, e)
+                    log.warning(
+                        "tcp %s:%s not reachable yet (%s); retrying in the background",
+                        self.endpoint.host,
+                        self.endpoint.port,
+                        e,
+                    )
                     first.set_result(None)
                 await asyncio.sleep(backoff)
                 backoff = min(backoff * 2, self.BACKOFF_MAX_S)
@@ -243,8 +257,9 @@ class TcpTransport(Transport):
             finally:
                 self._transport = None
                 transport.close()
-            log.info("tcp %s:%s: connection lost, reconnecting", self.endpoint.host,
-                     self.endpoint.port)
+            log.info(
+                "tcp %s:%s: connection lost, reconnecting", self.endpoint.host, self.endpoint.port
+            )
             await asyncio.sleep(self.BACKOFF_MIN_S)
 
     def send(self, data: bytes, addr: Address | None) -> bool:

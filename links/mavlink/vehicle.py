@@ -56,6 +56,7 @@ INBOUND_IDS = (
     mavlink.MAVLINK_MSG_ID_STATUSTEXT,
 )
 
+
 class RateMeter:
     """Messages per second over the last second, in 0.25 s buckets (O(1) per message).
 
@@ -167,8 +168,11 @@ class MavlinkVehicle(VehicleHandle):
         self._sp_forced = 0
         self.setpoints_sent = 0
         self.commands = CommandChannel(
-            vehicle_id, self._send_command, options.command_timeout_s,
-            options.command_retries, options.in_progress_timeout_s,
+            vehicle_id,
+            self._send_command,
+            options.command_timeout_s,
+            options.command_retries,
+            options.in_progress_timeout_s,
         )
         self._in = inbound
         self.dispatch: dict[int, Callable[[bytes, float], None]] = {
@@ -193,9 +197,18 @@ class MavlinkVehicle(VehicleHandle):
 
     def _build(self, now: float) -> VehicleTelemetry:
         snap = VehicleTelemetry(
-            self.vehicle_id, self._stamp_s, self._received_s, self._position, self._velocity,
-            self._battery_v, self._battery_remaining, self._armed, self._mode, self._landed,
-            self.link_quality(now), self.strategy.name if self.strategy else "unknown",
+            self.vehicle_id,
+            self._stamp_s,
+            self._received_s,
+            self._position,
+            self._velocity,
+            self._battery_v,
+            self._battery_remaining,
+            self._armed,
+            self._mode,
+            self._landed,
+            self.link_quality(now),
+            self.strategy.name if self.strategy else "unknown",
         )
         self._snapshot = snap
         self._snapshot_at = now
@@ -405,8 +418,11 @@ class MavlinkVehicle(VehicleHandle):
         if self._sp_forced:
             self._sp_user_s = now
         elif now - self._sp_user_s > self.options.setpoint_keepalive_s:
-            log.info("%s: no new set point for %.2f s, stopping the stream", self.vehicle_id,
-                     now - self._sp_user_s)
+            log.info(
+                "%s: no new set point for %.2f s, stopping the stream",
+                self.vehicle_id,
+                now - self._sp_user_s,
+            )
             self._sp = None
             return
         if now - self._sp_sent_s >= 0.8 / self.options.control_rate_hz:

@@ -34,6 +34,8 @@ ENOENT, ENOEXEC, E2BIG, ENOMEM, EEXIST = 2, 8, 7, 12, 17
 MAX_BLOCKS = 16
 MAX_OPS = 128
 MAX_BLOCK_BYTES = 26  # 30 minus block id and 3-byte timestamp
+CATCH_UP = 3  # packets per block and poll at most, when late
+MAX_BACKLOG_S = 0.1
 
 CMD_GET_ITEM, CMD_GET_INFO, CMD_GET_ITEM_V2, CMD_GET_INFO_V2 = 0, 1, 2, 3
 CMD_CREATE, CMD_APPEND, CMD_DELETE, CMD_START, CMD_STOP, CMD_RESET = 0, 1, 2, 3, 4, 5
@@ -173,24 +175,35 @@ class LogService:
 
     # --- periodic data --------------------------------------------------------------------------
     def due(self, now: float, boot_time: float) -> list[bytes]:
-        """Log data packets whose period has elapsed at ``now`` (s), stamped in ms since boot."""
+        """Log data packets whose period has elapsed at ``now`` (s), stamped in ms since boot.
+
+        The firmware's timers do not drift; a simulator's ticks can be late when the host is
+        busy. A block that fell behind sends up to :data:`CATCH_UP` packets per call until it is
+        back on schedule; one more than ``MAX_BACKLOG_S`` behind restarts its schedule instead.
+        """
         out: list[bytes] = []
         for block in self._blocks.values():
-            if block.period_s is None or now < block.next_due:
+            if block.period_s is None:
                 continue
-            stamp = int((now - boot_time) * 1000.0) & 0xFFFFFF
-            body = bytearray((block.ident, stamp & 0xFF, (stamp >> 8) & 0xFF, stamp >> 16))
-            for entry, fetch in block.ops:
-                body += pack_value(fetch, self._read(entry))
-            out.append(build(Port.LOGGING, 2, bytes(body)))
-            if block.period_s == 0.0:
-                block.period_s = None
-            else:
+            for _ in range(CATCH_UP):
+                if now < block.next_due:
+                    break
+                out.append(self._packet(block, now, boot_time))
+                if block.period_s == 0.0:
+                    block.period_s = None
+                    break
                 block.next_due += block.period_s
-                if block.next_due <= now:  # fell behind (a stalled loop): do not burst
+                if block.next_due < now - max(MAX_BACKLOG_S, block.period_s):
                     block.next_due = now + block.period_s
         self.packets_sent += len(out)
         return out
+
+    def _packet(self, block: _Block, now: float, boot_time: float) -> bytes:
+        stamp = int((now - boot_time) * 1000.0) & 0xFFFFFF
+        body = bytearray((block.ident, stamp & 0xFF, (stamp >> 8) & 0xFF, stamp >> 16))
+        for entry, fetch in block.ops:
+            body += pack_value(fetch, self._read(entry))
+        return build(Port.LOGGING, 2, bytes(body))
 
     def active_blocks(self) -> int:
         return sum(1 for b in self._blocks.values() if b.period_s is not None)

@@ -30,6 +30,7 @@ __all__ = ["CoreCounters", "SwarmCore"]
 
 _STREAM_INDEX = {msg_id: k for k, msg_id in enumerate(STREAM_IDS)}
 MIN_INTERVAL_S = 0.001
+MAX_INTERVAL_S = 2000.0  # MESSAGE_INTERVAL.interval_us is an int32
 MAX_SYSTEM_ID = 254  # 255 is the usual ground-station id; 0 is broadcast
 
 
@@ -193,7 +194,7 @@ class SwarmCore:
         elif interval_us == 0:
             interval = float(self._default_interval[k])
         else:
-            interval = max(interval_us * 1e-6, MIN_INTERVAL_S)
+            interval = min(max(interval_us * 1e-6, MIN_INTERVAL_S), MAX_INTERVAL_S)
         self._interval[index, k] = interval
         if math.isfinite(interval):
             self._next_due[index, k] = min(self._next_due[index, k], self._t_phys + interval)

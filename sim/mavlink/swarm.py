@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import struct
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -79,6 +80,12 @@ class SwarmCounters:
     send_errors: int = 0
     handler_errors: int = 0
     tick_errors: int = 0
+    encode_errors: int = 0
+
+
+def _worth_logging(count: int) -> bool:
+    """Log the 1st, 10th, 100th... occurrence of a repeating error, not every one."""
+    return count in (1, 10, 100) or count % 1000 == 0
 
 
 def port_plan(
@@ -113,7 +120,9 @@ class _Socket(asyncio.DatagramProtocol):
             self.swarm._on_datagram(self, data, addr)
         except Exception:  # a bug must not take the simulator down; count it and go on
             self.swarm.counters.handler_errors += 1
-            log.exception("error handling a datagram from %s", addr)
+            if _worth_logging(self.swarm.counters.handler_errors):
+                log.exception("error handling a datagram from %s (%d so far)", addr,
+                              self.swarm.counters.handler_errors)
 
     def error_received(self, exc: Exception) -> None:
         self.swarm.counters.send_errors += 1
@@ -275,7 +284,8 @@ class SimSwarm:
                 self._send(self.core.advance(now))
             except Exception:
                 self.counters.tick_errors += 1
-                log.exception("simulation tick failed")
+                if _worth_logging(self.counters.tick_errors):
+                    log.exception("simulation tick failed (%d so far)", self.counters.tick_errors)
             next_t += self._tick
             if next_t < now:
                 next_t = now + self._tick
@@ -318,8 +328,16 @@ class SimSwarm:
             if self._silent[i]:
                 self.counters.dropped_silenced += 1
                 continue
+            try:
+                frame = self._encoders[i].encode(msg)
+            except (struct.error, ValueError, OverflowError, TypeError):
+                # A value that does not fit its field: drop this message, keep the rest.
+                self.counters.encode_errors += 1
+                if _worth_logging(self.counters.encode_errors):
+                    log.warning("cannot encode %s for vehicle %d", msg.get_type(), i)
+                continue
             sock = self._socket_of[i]
-            batches.setdefault(id(sock), (sock, []))[1].append(self._encoders[i].encode(msg))
+            batches.setdefault(id(sock), (sock, []))[1].append(frame)
         for sock, frames in batches.values():
             self._flush(sock, frames)
 

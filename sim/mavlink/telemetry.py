@@ -144,9 +144,9 @@ def snapshot(
         vel_ned=enu_to_ned(state.velocity),
         attitude=np.stack([roll, pitch, heading], axis=1),
         rates=rates,
-        lat_e7=np.round(lat * 1e7).astype(np.int64),
-        lon_e7=np.round(lon * 1e7).astype(np.int64),
-        alt_mm=np.round(alt * 1000.0).astype(np.int64),
+        lat_e7=np.round(lat * 1e7),
+        lon_e7=np.round(lon * 1e7),
+        alt_mm=np.round(alt * 1000.0),
         voltage_v=plant.voltage(state),
         current_a=state.current_a.copy(),
         remaining=remaining,
@@ -157,10 +157,18 @@ def snapshot(
 
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
+    if not math.isfinite(value):
+        return lo
     return int(min(max(round(value), lo), hi))
 
 
+def _i32(value: float) -> int:
+    return _clamp_int(float(value), -(2**31), 2**31 - 1)
+
+
 def _cdeg(heading_rad: float) -> int:
+    if not math.isfinite(heading_rad):
+        return 0
     return round(math.degrees(heading_rad) * 100.0) % 36000
 
 
@@ -202,13 +210,13 @@ def build(
         if not valid:
             return None
         vel = snap.vel_ned[i] * 100.0
-        home_alt_mm = round((v.origin.alt_m + v.home[2]) * 1000.0)
+        home_alt_mm = (v.origin.alt_m + v.home[2]) * 1000.0
         return M.MAVLink_global_position_int_message(
             snap.time_boot_ms,
-            int(snap.lat_e7[i]),
-            int(snap.lon_e7[i]),
-            int(snap.alt_mm[i]),
-            int(snap.alt_mm[i] - home_alt_mm),
+            _i32(snap.lat_e7[i]),
+            _i32(snap.lon_e7[i]),
+            _i32(snap.alt_mm[i]),
+            _i32(snap.alt_mm[i] - home_alt_mm),
             _clamp_int(vel[0], -32768, 32767),
             _clamp_int(vel[1], -32768, 32767),
             _clamp_int(vel[2], -32768, 32767),
@@ -221,9 +229,9 @@ def build(
         return M.MAVLink_gps_raw_int_message(
             snap.time_usec,
             M.GPS_FIX_TYPE_3D_FIX if valid else M.GPS_FIX_TYPE_NO_FIX,
-            int(snap.lat_e7[i]) if valid else 0,
-            int(snap.lon_e7[i]) if valid else 0,
-            int(snap.alt_mm[i]) if valid else 0,
+            _i32(snap.lat_e7[i]) if valid else 0,
+            _i32(snap.lon_e7[i]) if valid else 0,
+            _i32(snap.alt_mm[i]) if valid else 0,
             80 if valid else 65535,
             120 if valid else 65535,
             _clamp_int(ground * 100.0, 0, 65534),
@@ -283,9 +291,9 @@ def home_position(v: Px4Vehicle, time_usec: int = 0) -> M.MAVLink_home_position_
     lat, lon, alt = v.origin.to_global(v.home.reshape(1, 3))
     ned = enu_to_ned(v.home)
     return M.MAVLink_home_position_message(
-        round(lat[0] * 1e7),
-        round(lon[0] * 1e7),
-        round(alt[0] * 1000.0),
+        _i32(lat[0] * 1e7),
+        _i32(lon[0] * 1e7),
+        _i32(alt[0] * 1000.0),
         float(ned[0]), float(ned[1]), float(ned[2]),
         [1.0, 0.0, 0.0, 0.0],
         0.0, 0.0, 0.0,

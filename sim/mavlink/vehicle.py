@@ -40,6 +40,7 @@ FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
 TAKEOFF_ACCEPT_M = 0.1
 RTL_ACCEPT_M = 0.3
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+MAX_ALTITUDE_M = 100_000.0  # beyond this an altitude is nonsense (and overflows int32 mm)
 
 Out = list[M.MAVLink_message]
 Result = tuple[int, Out]  # MAV_RESULT and the messages to send before the COMMAND_ACK
@@ -398,6 +399,8 @@ class Px4Vehicle:
                 _statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied: no position estimate")
             ]
         alt = _finite(p[6])
+        if abs(alt) > MAX_ALTITUDE_M:
+            return M.MAV_RESULT_DENIED, []
         target = alt - self.origin.alt_m if math.isfinite(alt) else None
         self._enter(NavState.AUTO_TAKEOFF, truth, takeoff_z=target)
         return M.MAV_RESULT_ACCEPTED, []
@@ -422,7 +425,8 @@ class Px4Vehicle:
     def _cmd_set_home(self, p: list[float], now: float, truth: Truth) -> Result:
         if _finite(p[0], 0.0) > 0.5:
             self.home = truth.position.copy()
-        elif all(math.isfinite(v) for v in p[4:7]):
+        elif (all(math.isfinite(v) for v in p[4:7]) and abs(p[4]) <= 90 and abs(p[5]) <= 180
+              and abs(p[6]) <= MAX_ALTITUDE_M):
             self.home = self.origin.to_enu(p[4], p[5], p[6])
         else:
             return M.MAV_RESULT_DENIED, []
@@ -595,8 +599,9 @@ class Px4Vehicle:
     def _navigate(self, truth: Truth) -> None:
         pos = truth.position
         if self.nav == NavState.AUTO_TAKEOFF and pos[2] >= self._takeoff_z - TAKEOFF_ACCEPT_M:
-            # PX4's navigator loiters at the takeoff point once it is reached.
-            self._hold = np.array([self._hold[0], self._hold[1], self._takeoff_z])
+            # PX4's navigator loiters at the takeoff point once it is reached (or where it is,
+            # if it was already higher).
+            self._hold = np.array([self._hold[0], self._hold[1], max(self._takeoff_z, pos[2])])
             self.nav = NavState.AUTO_LOITER
             if self.failsafe == Failsafe.NONE:
                 self.user_nav = NavState.AUTO_LOITER
