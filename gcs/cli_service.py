@@ -28,10 +28,10 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _bus_options(args: argparse.Namespace) -> Any:
-    from gcs.bus.session import BusOptions
+    from gcs.bus.session import SessionOptions, endpoints_arg
 
-    return BusOptions(config_file=args.zenoh_config, connect=tuple(args.connect or ()),
-                      listen=tuple(args.listen or ()))
+    return SessionOptions(config_file=Path(args.zenoh_config) if args.zenoh_config else None,
+                          connect=endpoints_arg(args.connect), listen=endpoints_arg(args.listen))
 
 
 def _quiet_logging(verbose: bool) -> None:

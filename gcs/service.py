@@ -42,13 +42,14 @@ class ServiceOptions:
     summary_path: Path | None = None
     log_path: Path | None = None
     tlog_path: Path | None = None
-    bus: Any = None  # gcs.bus.session.BusOptions, or None for the embedded default
+    bus: Any = None  # gcs.bus.session.SessionOptions, or None for the embedded default
     prefix: str | None = None  # bus key prefix (default swarm/<mission name>)
     planner_only: bool = False  # links run elsewhere (gcs link); plan over the bus only
     link_options: dict[str, Any] = field(default_factory=dict)
     on_status: Callable[[Status], None] | None = None
-    on_event: Callable[[str, str], None] | None = None
+    on_event: Callable[[str, str | None, str], None] | None = None
     on_supervisor: Callable[[Supervisor], None] | None = None  # tests: reach the supervisor
+    on_simhost: Callable[[Any], None] | None = None  # tests: reach the simulated vehicles
 
 
 def is_simulated(spec: VehicleSpec, force_sim: bool) -> bool:
@@ -101,10 +102,38 @@ async def open_links(
         yield {v.id: handles[v.id] for v in vehicles}, links
 
 
+_BUS_EVENTS = {"vehicle_lost": "VEHICLE_LOST", "vehicle_back": "VEHICLE_BACK",
+               "mission_aborted": "FAILSAFE", "land_timeout": "FAILSAFE",
+               "command_failed": "FAILSAFE", "interrupted": "FAILSAFE"}
+
+
+def swarm_status(mission: Mission, st: Status) -> Any:
+    """The supervisor's status as the bus's :class:`~gcs.bus.schema.SwarmStatus`."""
+    import math
+    import time
+
+    from gcs.bus.schema import SwarmStatus
+
+    def metres(x: float | None) -> float | None:
+        return x if x is not None and math.isfinite(x) else None
+
+    return SwarmStatus(
+        mission=mission.name, phase=st.phase.value,
+        goal=None if st.goal is None else tuple(st.goal),
+        goal_index=st.goal_index, allocation=dict(st.allocation),
+        formation_error_m=metres(st.formation_error), min_separation_m=metres(st.min_separation),
+        vehicles_connected=tuple(st.connected), vehicles_lost=tuple(st.lost),
+        detail=st.message[:1024], sent_s=time.time(),
+    )
+
+
 async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, Any]:
     """Fly ``mission`` and return its summary (also written to ``options.summary_path``)."""
+    from gcs.bus.keys import KeySpace
+    from gcs.bus.link_bridge import LinkBridge
     from gcs.bus.planner_side import PlannerBus
-    from gcs.bus.session import open_session
+    from gcs.bus.schema import EventKind
+    from gcs.bus.session import SessionOptions, open_session_async
 
     tlog = None
     if options.tlog_path is not None:
@@ -113,39 +142,55 @@ async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, An
         options.tlog_path.parent.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(options.tlog_path)
     writer = StepLogWriter(options.log_path, log_header(mission)) if options.log_path else None
-    prefix = options.prefix or f"swarm/{mission.name}"
+    keys = KeySpace(options.prefix) if options.prefix else KeySpace.for_mission(mission.name)
     ids = [v.id for v in mission.vehicle_list()]
+    holder: dict[str, Supervisor] = {}
+
+    def on_goal(goal: Any) -> None:
+        sup = holder.get("sup")
+        if sup is not None:
+            try:
+                sup.request_goal(goal.position)
+            except ValueError as exc:
+                log.warning("goal from %s refused: %s", goal.source or "the bus", exc)
+
+    def on_land(req: Any) -> None:
+        if (sup := holder.get("sup")) is not None:
+            sup.request_land()
+
     try:
         async with contextlib.AsyncExitStack() as stack:
-            session = stack.enter_context(open_session(options.bus))
+            session = await open_session_async(options.bus or SessionOptions())
+            stack.callback(session.close)
             if not options.planner_only:
-                from gcs.bus.link_bridge import LinkBridge
-
                 _, links = await stack.enter_async_context(
                     open_links(mission, force_sim=options.sim, tlog=tlog,
-                               link_options=options.link_options))
-                bridge = LinkBridge(session, links, prefix=prefix)
+                               link_options=options.link_options,
+                               on_simhost=options.on_simhost))
+                bridge = LinkBridge(session, links, keys, name="embedded")
                 await bridge.start()
                 stack.push_async_callback(bridge.close)
-            planner_bus = PlannerBus(session, prefix=prefix, vehicle_ids=ids)
-            await planner_bus.start()
-            stack.push_async_callback(planner_bus.close)
+            bus = PlannerBus(session, keys, ids, on_goal=on_goal, on_land=on_land,
+                             status_provider=lambda: swarm_status(mission, holder["sup"].status),
+                             loss_timeout_s=mission.timeouts.vehicle_lost_s)
+            await bus.start()
+            stack.push_async_callback(bus.close)
 
             def on_status(st: Status) -> None:
-                planner_bus.publish_status(st.as_dict())
+                bus.status.publish(swarm_status(mission, st))
                 if options.on_status:
                     options.on_status(st)
 
-            def on_event(event: str, detail: str) -> None:
-                planner_bus.publish_event(event, detail)
+            def on_event(event: str, vehicle_id: str | None, detail: str) -> None:
+                kind = _BUS_EVENTS.get(event)
+                if kind is not None:
+                    bus.events.publish(EventKind[kind], vehicle_id, f"{event}: {detail}")
                 if options.on_event:
-                    options.on_event(event, detail)
+                    options.on_event(event, vehicle_id, detail)
 
-            sup = Supervisor(mission, planner_bus.handles(), LoopClock(), log_writer=writer,
+            sup = Supervisor(mission, bus.fleet.vehicles(), LoopClock(), log_writer=writer,
                              on_status=on_status, on_event=on_event)
-            planner_bus.on_goal(sup.request_goal)
-            planner_bus.on_land(sup.request_land)
-            planner_bus.status_source(lambda: sup.status.as_dict())
+            holder["sup"] = sup
             if options.on_supervisor:
                 options.on_supervisor(sup)
             summary = await sup.run()

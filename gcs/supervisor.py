@@ -60,7 +60,7 @@ class Status:
     goal_index: int = 0
     goals_total: int = 0
     goal: list[float] | None = None
-    connected: int = 0
+    connected: list[str] = field(default_factory=list)
     active: list[str] = field(default_factory=list)
     lost: list[str] = field(default_factory=list)
     formation_error: float | None = None
@@ -71,7 +71,8 @@ class Status:
     def as_dict(self) -> dict[str, Any]:
         return {
             "phase": self.phase.value, "goal_index": self.goal_index,
-            "goals_total": self.goals_total, "goal": self.goal, "connected": self.connected,
+            "goals_total": self.goals_total, "goal": self.goal,
+            "connected": list(self.connected),
             "active": list(self.active), "lost": list(self.lost),
             "formation_error": self.formation_error, "min_separation": self.min_separation,
             "allocation": dict(self.allocation), "message": self.message,
@@ -79,7 +80,7 @@ class Status:
 
 
 StatusListener = Callable[[Status], None]
-EventListener = Callable[[str, str], None]  # (event, detail)
+EventListener = Callable[[str, str | None, str], None]  # (event, vehicle id or None, detail)
 
 
 class Supervisor:
@@ -134,17 +135,18 @@ class Supervisor:
             self._t0 = now
         return now - self._t0
 
-    def _event(self, event: str, detail: str) -> None:
-        log.info("%s: %s", event, detail)
+    def _event(self, event: str, detail: str, vehicle_id: str | None = None) -> None:
+        text = f"{vehicle_id}: {detail}" if vehicle_id else detail
+        log.info("%s: %s", event, text)
         if self._log:
-            self._log.event(self._t(), event, detail)
+            self._log.event(self._t(), event, text)
         if self._on_event:
-            self._on_event(event, detail)
+            self._on_event(event, vehicle_id, detail)
 
     def _publish(self, **changes: Any) -> None:
         for k, v in changes.items():
             setattr(self.status, k, v)
-        self.status.connected = sum(1 for h in self.handles.values() if h.connected())
+        self.status.connected = [v for v, h in self.handles.items() if h.connected()]
         self.status.active = list(self.active)
         self.status.lost = sorted(self.lost)
         if self._on_status:
@@ -172,7 +174,7 @@ class Supervisor:
                 if not isinstance(r, Exception):
                     raise r
                 failures[vid] = r
-                self._event("command_failed", f"{vid}: {what}: {r}")
+                self._event("command_failed", f"{what}: {r}", vid)
         return failures
 
     async def _wait(self, phase: str, timeout_s: float, ids: list[str],
@@ -230,7 +232,7 @@ class Supervisor:
                 self.active.remove(vid)
                 self.lost.add(vid)
                 self.tracker.vehicles_lost.append(vid)
-                self._event("vehicle_lost", vid)
+                self._event("vehicle_lost", "left the formation", vid)
         for vid in sorted(self.lost):
             h = self.handles[vid]
             tel = h.telemetry()
@@ -239,10 +241,10 @@ class Supervisor:
                 self.estimator.forget(vid)  # its old track ended; the next sample starts anew
                 if self.mission.timeouts.rejoin:
                     self.active.append(vid)
-                    self._event("vehicle_back", f"{vid}: rejoins the formation")
+                    self._event("vehicle_back", "rejoins the formation", vid)
                     self._background(self._guard(h.start_velocity_control(), vid))
                 else:
-                    self._event("vehicle_back", f"{vid}: told to hold and land")
+                    self._event("vehicle_back", "told to hold and land", vid)
                     self._background(self._hold_and_land(h))
 
     def _background(self, coro: Awaitable[None]) -> None:
@@ -254,7 +256,7 @@ class Supervisor:
         try:
             await coro
         except CommandError as exc:
-            self._event("command_failed", f"{vid}: {exc}")
+            self._event("command_failed", str(exc), vid)
 
     async def _hold_and_land(self, h: VehicleHandle) -> None:
         with contextlib.suppress(CommandError):

@@ -95,7 +95,7 @@ class LiveStatus:
         goal = "-" if st.goal is None else "(" + ", ".join(f"{v:.1f}" for v in st.goal) + ")"
         table.add_row("phase", st.phase.value)
         table.add_row("goal", f"{min(st.goal_index + 1, st.goals_total)}/{st.goals_total} {goal}")
-        table.add_row("vehicles", f"{st.connected}/{self.vehicles} connected, "
+        table.add_row("vehicles", f"{len(st.connected)}/{self.vehicles} connected, "
                                   f"{len(st.active)} in formation"
                                   + (f", lost: {', '.join(st.lost)}" if st.lost else ""))
         table.add_row("formation error", "-" if st.formation_error is None
@@ -117,10 +117,11 @@ class LiveStatus:
         self._last = now
         self._live.update(self._render(st))
 
-    def event(self, event: str, detail: str) -> None:
-        self._events.append(f"{event}: {detail}")
-        if self._live is None:
-            Console(stderr=True).print(f"[dim]{event}[/dim]: {detail}")
+    def event(self, event: str, vehicle_id: str | None, detail: str) -> None:
+        text = f"{event}: {vehicle_id + ': ' if vehicle_id else ''}{detail}"
+        self._events.append(text)
+        if self._live is None and self.enabled:
+            Console(stderr=True).print(text)
 
     def __exit__(self, *exc: object) -> None:
         if self._live is not None:

@@ -160,6 +160,7 @@ def test_cflib_flies_takeoff_velocity_land():
                     c.cf.commander.send_notify_setpoint_stop()
                     c.cf.high_level_commander.land(0.0, 1.0)
                     wait_until(lambda: not swarm.status(0).motors_on, 5, "landing")
+                    wait_until(lambda: swarm.positions()[0, 2] < 0.02, 2, "on the floor")
                 finally:
                     c.close()
 

@@ -123,9 +123,10 @@ def test_link_flies_a_crazyflie_and_rides_out_a_planner_stall():
                 assert not s.motors_on and s.position[2] < 0.05
                 assert s.level_out_events == 0 and s.cut_events == 0
                 await eventually(lambda: v.telemetry().landed == LandedState.ON_GROUND)
-                assert v.telemetry().position[2] == pytest.approx(0.0, abs=0.02)
+                await eventually(lambda: v.telemetry().position[2] < 0.01, what="on the floor")
                 c = link.counters()
                 assert c.messages_in > 50 and c.messages_out > 20 and c.extra["log_packets"] > 50
+                assert c.extra["keepalive_resent"] > 0 and c.extra["keepalive_hover"] > 5
             finally:
                 await link.close()
 

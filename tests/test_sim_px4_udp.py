@@ -302,7 +302,8 @@ def test_run_sim_prints_endpoints_and_stops_cleanly():
         out = io.StringIO()
         stop = asyncio.Event()
         task = asyncio.create_task(
-            run_sim(SimOptions(vehicles=3, local_port=0, gcs_port=0), stop=stop, out=out)
+            run_sim(SimOptions(vehicles=3, local_port=0, gcs_port=0), stop=stop, out=out,
+                    freeze_gc=False)
         )
         await until(lambda: out.getvalue().count("udpout://127.0.0.1:") == 3, what="endpoints")
         stop.set()

@@ -78,10 +78,13 @@ def _insert(cfg: zenoh.Config, key: str, value: str, where: str) -> None:
 def _endpoints(cfg: zenoh.Config, key: str) -> list[str]:
     try:
         raw = json.loads(cfg.get_json(key))
+        mode = json.loads(cfg.get_json("mode")) or "peer"
     except Exception:
         return []
     # A file may give one list, or one list per mode ({"peer": [...], "router": [...]}).
-    return list(raw) if isinstance(raw, list) else []
+    if isinstance(raw, dict):
+        raw = raw.get(mode, [])
+    return [str(x) for x in raw] if isinstance(raw, list) else []
 
 
 def build_config(options: SessionOptions) -> zenoh.Config:

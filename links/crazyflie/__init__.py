@@ -4,6 +4,13 @@
 ``(uri, targets, **options)`` with exactly one target (one Crazyflie per URI; several Crazyflies
 on one Crazyradio are several URIs, cflib shares the dongle) and the options of
 :class:`~links.crazyflie.options.CrazyflieLinkOptions` (plus ``clock``).
+
+Modules: :mod:`~links.crazyflie.link` (connection, cflib threads -> event loop, loss watchdog),
+:mod:`~links.crazyflie.vehicle` (the ``VehicleHandle``: modes and commands),
+:mod:`~links.crazyflie.keepalive` (feeds the firmware's set point watchdog),
+:mod:`~links.crazyflie.telemetry` (log block and decoding), :mod:`~links.crazyflie.frames`
+(Crazyflie world frame <-> ENU), :mod:`~links.crazyflie.drivers` (cflib driver set-up, and what
+we found in cflib's UDP driver).
 """
 
 from __future__ import annotations

@@ -80,6 +80,9 @@ class CrazyflieLink(Link):
         return {self._vehicle.vehicle_id: self._vehicle}
 
     def counters(self) -> LinkCounters:
+        """Packets in/out (cflib's packet callbacks), log packets, set points sent, ignored
+        (not in velocity mode) or bad, and what the keep-alive sent."""
+        self._counters.extra.update(self._vehicle.stats())
         return self._counters
 
     @property
@@ -126,6 +129,11 @@ class CrazyflieLink(Link):
         self._emit_event(vid, LinkEvent.VEHICLE_SEEN, self.uri)
 
     async def close(self) -> None:
+        """Stop the keep-alive and close cflib's link (about 1 s: see :mod:`.drivers`).
+
+        cflib's ``close_link`` sends a zero-thrust set point: a Crazyflie still flying when its
+        link closes stops its motors (land first).
+        """
         self._vehicle.on_closing()
         if self._watchdog is not None:
             self._watchdog.cancel()

@@ -13,8 +13,9 @@ Flight modes of the link (``VehicleTelemetry.mode``):
 - ``LANDING`` -> ``IDLE``; ``EMERGENCY``: motors stopped, the supervisor is locked (reboot).
 
 High-level commands are answered by the firmware with ``[cmd, b1, b2, errno]``; a non-zero errno
-raises :class:`CommandError`. Take-off and landing then wait for the telemetry to show the end
-state, or raise :class:`CommandTimeout`.
+raises :class:`CommandError` (a command without an answer after every retry is counted in
+``hl_unanswered`` and not fatal by itself). Take-off and landing then wait for the telemetry to
+show the end state, or raise :class:`CommandTimeout`.
 """
 
 from __future__ import annotations
@@ -58,6 +59,8 @@ class CrazyflieVehicle(VehicleHandle):
         self._keepalive: SetpointKeepAlive | None = None
         self.setpoints_sent = 0
         self.setpoints_bad = 0
+        self.setpoints_ignored = 0
+        self.hl_unanswered = 0
 
     # --- called by the link ---------------------------------------------------------------------
     def on_connected(self) -> None:
@@ -92,6 +95,17 @@ class CrazyflieVehicle(VehicleHandle):
                 fut.set_result(None)
         self._waiters.clear()
         return self._telemetry
+
+    def stats(self) -> dict[str, int]:
+        ka = self._keepalive
+        return {
+            "setpoints_sent": self.setpoints_sent,
+            "setpoints_bad": self.setpoints_bad,
+            "setpoints_ignored": self.setpoints_ignored,
+            "keepalive_resent": ka.resent if ka else 0,
+            "keepalive_hover": ka.hover_sent if ka else 0,
+            "hl_unanswered": self.hl_unanswered,
+        }
 
     # --- VehicleHandle --------------------------------------------------------------------------
     def telemetry(self) -> VehicleTelemetry | None:
@@ -177,6 +191,7 @@ class CrazyflieVehicle(VehicleHandle):
         v_cf = self._link.frame.velocity_to_cf(v)
         ka = self._keepalive
         if ka is None or not ka.active or self.mode != "VELOCITY":
+            self.setpoints_ignored += 1
             return
         try:
             self._send_velocity(v_cf)
@@ -313,7 +328,12 @@ class CrazyflieVehicle(VehicleHandle):
 
         answer = await link.request(CRTPPort.SETPOINT_HL, cmd, send, what)
         if answer is None:
-            raise CommandTimeout(self.vehicle_id, what, "no answer from the high-level commander")
+            if not link.connected():
+                raise CommandTimeout(self.vehicle_id, what, "no answer: vehicle not connected")
+            # Firmware that does not answer high-level commands: the manoeuvre's telemetry
+            # check (take-off, landing) is then the only confirmation.
+            self.hl_unanswered += 1
+            return
         ret = answer[3] if len(answer) >= 4 else 0
         if ret == 1 and attempts > 1 and retried_refusal_ok:
             return  # an earlier copy was accepted, its answer lost: the planner is now busy

@@ -5,10 +5,12 @@ One UDP datagram carries exactly one CRTP packet::
     byte 0      header: port (bits 7..4), two legacy bits 3..2 (cflib sets both), channel (1..0)
     bytes 1..   payload, 0 to 30 bytes
 
-There is no checksum and no connect handshake (cflib releases before the 2025 rewrite of
-``udpdriver.py`` sent ``FF 01 01 01`` on connect and appended a checksum byte; those are not
-supported). A header whose port is 15 and channel 3 (``0xF3`` / ``0xFF``) is a *null packet*: the
-firmware ignores it, and cflib's ``scan_interface`` sends one as a probe and waits for any answer.
+There is no checksum and no connect handshake. (The older UDP driver of cflib, fixed to
+localhost:7777, sent ``FF 01 01 01`` on connect and appended a checksum byte to every packet;
+that framing is not supported.)
+
+A header whose port is 15 and channel 3 (``0xF3`` / ``0xFF``) is a *null packet*: the firmware
+ignores it, and cflib's ``scan_interface`` sends one as a probe and waits for any answer.
 
 Everything here is pure: bytes in, tuples out.
 """

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import math
 import signal
 import sys
@@ -128,8 +129,13 @@ async def run_sim(
     *,
     stop: asyncio.Event | None = None,
     out: TextIO | None = None,
+    freeze_gc: bool = True,
 ) -> int:
-    """Run the swarm, print its endpoints, stop on SIGINT/SIGTERM (or ``stop``). Returns 0."""
+    """Run the swarm, print its endpoints, stop on SIGINT/SIGTERM (or ``stop``). Returns 0.
+
+    ``freeze_gc`` calls ``gc.freeze()`` once started: right for a process that is the simulator,
+    wrong for one that hosts other work (tests pass False).
+    """
     opts = args if isinstance(args, SimOptions) else SimOptions.from_namespace(args)
     out = out or sys.stdout
     stop = stop or asyncio.Event()
@@ -142,6 +148,10 @@ async def run_sim(
     swarm = _build_swarm(opts)
     try:
         await swarm.start()
+        # This process is the simulator's: move what exists now (numpy, scipy, pymavlink) out of
+        # the collector's reach, so full collections stop pausing the real-time loop (~40 ms).
+        if freeze_gc:
+            gc.freeze()
         positions = swarm.true_positions()
         print(f"{len(positions)} simulated PX4 multicopter(s); Ctrl-C stops.", file=out)
         print("sysid  local port  start ENU (m)          GCS link URI", file=out)

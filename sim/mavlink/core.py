@@ -31,6 +31,7 @@ __all__ = ["CoreCounters", "SwarmCore"]
 _STREAM_INDEX = {msg_id: k for k, msg_id in enumerate(STREAM_IDS)}
 MIN_INTERVAL_S = 0.001
 MAX_INTERVAL_S = 2000.0  # MESSAGE_INTERVAL.interval_us is an int32
+CATCH_UP_S = 0.1  # a stream this far behind skips what it missed instead of catching up
 MAX_SYSTEM_ID = 254  # 255 is the usual ground-station id; 0 is broadcast
 
 
@@ -172,9 +173,11 @@ class SwarmCore:
                 msg = build(STREAM_IDS[k], self.vehicles[i], snap, i, now)
                 if msg is not None:
                     out.append((i, msg))
+            # Keep each stream's schedule through short stalls (one message per tick catches
+            # up), so the average rate holds; after a long stall, start afresh from now.
             interval = self._interval[rows, cols]
             nxt = self._next_due[rows, cols] + interval
-            late = nxt <= now
+            late = nxt <= now - CATCH_UP_S
             nxt[late] = now + interval[late]
             self._next_due[rows, cols] = nxt
         return out
