@@ -35,6 +35,8 @@ import cflib.crtp
 from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
 
+from links.crazyflie.drivers import close_link_quickly
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -71,13 +73,6 @@ def connect(probe: Probe, log_period_ms: int, timeout: float = 20.0) -> None:
     lc.data_received_cb.add_callback(probe.on_log)
     probe.cf.log.add_config(lc)
     lc.start()
-
-
-def close(probe: Probe) -> None:
-    # Stop cflib's ping thread first: if it sends while close_link closes the socket, the UDP
-    # driver's error callback makes that thread join itself (a cflib race).
-    probe.cf.link_statistics.stop()
-    probe.cf.close_link()
 
 
 def cpu_seconds(pid: int) -> float:
@@ -143,7 +138,7 @@ def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) ->
                 "cpu_sim": cpu_sim / wall, "cpu_cflib": cpu_me / wall,
             })
         with ThreadPoolExecutor(max_workers=n) as pool:
-            list(pool.map(close, probes))
+            list(pool.map(lambda p: close_link_quickly(p.cf), probes))
         return rows
     finally:
         sim.terminate()

@@ -130,7 +130,205 @@ def _register_sim(sub: argparse._SubParsersAction, name: str) -> None:
     p.set_defaults(func=_cmd_sim)
 
 
+def _keys(args: argparse.Namespace, mission_name: str | None = None) -> Any:
+    from gcs.bus.keys import KeySpace
+
+    if args.prefix:
+        return KeySpace(args.prefix)
+    return KeySpace.for_mission(mission_name or args.mission_name)
+
+
+def _targets(args: argparse.Namespace) -> tuple[Any, list[Any]]:
+    """The mission (or a minimal one) and the vehicles this link process owns."""
+    from gcs.cli import UserError, _load
+
+    if args.mission:
+        mission = _load(args.mission)
+        specs = mission.vehicle_list()
+        if args.vehicles:
+            wanted = [v.strip() for v in args.vehicles.split(",") if v.strip()]
+            unknown = sorted(set(wanted) - {v.id for v in specs})
+            if unknown:
+                raise UserError(f"--vehicles: {', '.join(unknown)} not in {args.mission}")
+            specs = [v for v in specs if v.id in wanted]
+        return mission, specs
+    if not (args.uri and args.vehicle):
+        raise UserError("gcs link needs --mission, or --uri with one --vehicle ID[:SYSID] per "
+                        "vehicle")
+    from gcs.mission import MissionError, parse_mission
+
+    vehicles = []
+    for item in args.vehicle:
+        vid, _, sysid = item.partition(":")
+        entry: dict[str, Any] = {"id": vid, "link": args.uri}
+        if sysid:
+            if not sysid.isdigit():
+                raise UserError(f"--vehicle {item}: system id must be an integer")
+            entry["system_id"] = int(sysid)
+        vehicles.append(entry)
+    try:
+        mission = parse_mission({"name": args.mission_name, "vehicles": vehicles,
+                                 "goals": {"points": [[1.0, 1.0, 1.0]]}}, "--uri/--vehicle")
+    except MissionError as exc:
+        raise UserError(str(exc)) from None
+    return mission, mission.vehicle_list()
+
+
+def _cmd_link(args: argparse.Namespace) -> int:
+    from gcs.cli import UserError
+
+    _quiet_logging(args.verbose)
+    mission, specs = _targets(args)
+    keys = _keys(args, mission.name)
+
+    async def serve() -> None:
+        from gcs.bus.link_bridge import LinkBridge
+        from gcs.bus.session import open_session_async
+        from gcs.service import open_links
+
+        session = await open_session_async(_bus_options(args))
+        try:
+            sub = mission.model_copy(update={"vehicles": specs})
+            async with open_links(sub, force_sim=args.sim) as (handles, links):
+                bridge = LinkBridge(session, links, keys, name=args.name)
+                await bridge.start()
+                print(f"gcs link: serving {', '.join(handles)} on {keys.prefix}; Ctrl-C stops",
+                      flush=True)
+                try:
+                    await asyncio.Event().wait()
+                finally:
+                    await bridge.close()
+        finally:
+            session.close()
+
+    try:
+        asyncio.run(_until_signal(serve))
+    except asyncio.CancelledError:
+        return 0
+    except OSError as exc:
+        raise UserError(f"cannot open a link or the bus: {exc}") from None
+    return 0
+
+
+def _register_link(sub: argparse._SubParsersAction, name: str) -> None:
+    p = sub.add_parser(name, help="bridge vehicles to the bus as a process of its own")
+    p.add_argument("--mission", help="serve this mission's vehicles (or --vehicles of them)")
+    p.add_argument("--vehicles", metavar="ID,ID", help="only these vehicles of the mission")
+    p.add_argument("--uri", help="a link URI, e.g. udpin://0.0.0.0:14540 (without --mission)")
+    p.add_argument("--vehicle", action="append", metavar="ID[:SYSID]",
+                   help="a vehicle on --uri (repeatable)")
+    p.add_argument("--mission-name", default="default", help="bus prefix swarm/<name> "
+                                                             "when there is no --mission")
+    p.add_argument("--name", help="this link process's name on the bus")
+    p.add_argument("--sim", action="store_true", help="serve simulated vehicles instead")
+    p.add_argument("--verbose", "-v", action="store_true")
+    _add_bus_arguments(p)
+    p.set_defaults(func=_cmd_link)
+
+
+def _client_keys(args: argparse.Namespace) -> Any:
+    from gcs.cli import _load
+
+    if args.mission:
+        return _keys(args, _load(args.mission).name)
+    return _keys(args)
+
+
+def _run_client(coro_fn: Callable[[], Any]) -> Any:
+    from gcs.bus.clients import NoListener, StatusUnavailable
+    from gcs.bus.session import BusConfigError
+    from gcs.cli import UserError
+
+    try:
+        return asyncio.run(_until_signal(coro_fn))
+    except asyncio.CancelledError:
+        return None
+    except (NoListener, StatusUnavailable, BusConfigError) as exc:
+        raise UserError(str(exc)) from None
+
+
+def _cmd_watch(args: argparse.Namespace) -> int:
+    from gcs.bus.watch import watch
+
+    keys = _client_keys(args)
+    _run_client(lambda: watch(_bus_options(args), keys, duration_s=args.duration,
+                              plain=True if args.plain else None))
+    return 0
+
+
+def _cmd_goal(args: argparse.Namespace) -> int:
+    import pydantic
+
+    from gcs.bus.clients import send_goal
+    from gcs.cli import UserError
+
+    keys = _client_keys(args)
+    try:
+        goal = _run_client(lambda: send_goal(_bus_options(args), keys, args.x, args.y, args.z))
+    except pydantic.ValidationError:
+        raise UserError(f"goal ({args.x}, {args.y}, {args.z}) is not a valid position") from None
+    print(f"goal {list(goal.position)} sent on {keys.goal}")
+    return 0
+
+
+def _cmd_land(args: argparse.Namespace) -> int:
+    from gcs.bus.clients import request_land
+
+    keys = _client_keys(args)
+    _run_client(lambda: request_land(_bus_options(args), keys))
+    print(f"land request sent on {keys.land}")
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from gcs.bus.clients import query_status
+
+    keys = _client_keys(args)
+    status = _run_client(lambda: query_status(_bus_options(args), keys))
+    print(status.model_dump_json(indent=2))
+    return 0
+
+
+def _client_parser(sub: argparse._SubParsersAction, name: str, help_: str
+                   ) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_)
+    p.add_argument("--mission", help="the mission (for its bus prefix)")
+    p.add_argument("--mission-name", default="default",
+                   help="bus prefix swarm/<name> when there is no --mission")
+    _add_bus_arguments(p)
+    return p
+
+
+def _register_watch(sub: argparse._SubParsersAction, name: str) -> None:
+    p = _client_parser(sub, name, "live table of every vehicle and the swarm, from the bus")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--plain", action="store_true", help="print lines instead of a live table")
+    p.set_defaults(func=_cmd_watch)
+
+
+def _register_goal(sub: argparse._SubParsersAction, name: str) -> None:
+    p = _client_parser(sub, name, "send a new live goal (x y z, m, world ENU)")
+    for axis in ("x", "y", "z"):
+        p.add_argument(axis, type=float)
+    p.set_defaults(func=_cmd_goal)
+
+
+def _register_land(sub: argparse._SubParsersAction, name: str) -> None:
+    p = _client_parser(sub, name, "land every vehicle")
+    p.set_defaults(func=_cmd_land)
+
+
+def _register_status(sub: argparse._SubParsersAction, name: str) -> None:
+    p = _client_parser(sub, name, "ask the planner for the mission's current status")
+    p.set_defaults(func=_cmd_status)
+
+
 COMMANDS: list[tuple[str, Callable[[argparse._SubParsersAction, str], None]]] = [
     ("start", _register_start),
     ("sim", _register_sim),
+    ("link", _register_link),
+    ("watch", _register_watch),
+    ("goal", _register_goal),
+    ("land", _register_land),
+    ("status", _register_status),
 ]

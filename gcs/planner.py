@@ -107,11 +107,13 @@ class Planner:
         positions: np.ndarray,
         goal: np.ndarray,
         ids: Sequence[str] | None = None,
+        extra_obstacles: Sequence[Obstacle] = (),
     ) -> PlanStep:
         """Algorithm 1 for the vehicles at ``positions`` ((N, 3) m, ENU) and ``goal`` ((3,) m).
 
         ``ids`` names the vehicles; when the set or order changes between steps (N(t) changes,
-        Section V), the allocation restarts from a fresh optimum.
+        Section V), the allocation restarts from a fresh optimum. ``extra_obstacles`` are
+        avoided this step only (e.g. where lost vehicles were last seen).
         """
         q = np.asarray(positions, dtype=float).reshape(-1, 3)
         goal = np.asarray(goal, dtype=float)
@@ -132,8 +134,13 @@ class Planner:
         assigned = slots[alloc.assign]
         pairs = self._vehicle_pairs(q, alloc.assign, slot_pairs)
         cfg = self.config
-        u, d_obs, d_room = velocity_command(q, assigned, pairs, goal, cfg.obstacles, cfg.room,
+        obstacles = cfg.obstacles + tuple(extra_obstacles) if extra_obstacles else cfg.obstacles
+        u, d_obs, d_room = velocity_command(q, assigned, pairs, goal, obstacles, cfg.room,
                                             cfg.gains)
+        if extra_obstacles:  # report the distance to the mission's obstacles only
+            d_obs = np.full(n, np.inf)
+            for obs in cfg.obstacles:
+                d_obs = np.minimum(d_obs, obs.distance_normal(q)[0])
         target = assigned + b
         err = float(np.linalg.norm(q - target, axis=1).mean())
         return PlanStep(u, target, alloc.assign, self._alpha, alloc.changed, err, d_obs, d_room)

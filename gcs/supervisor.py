@@ -7,8 +7,10 @@ point per vehicle. Time comes from an injected :class:`~gcs.clock.Clock`.
 
 Vehicle loss (issue 3 item 5): a vehicle that is not ``connected()`` (silent for the link's
 timeout) or whose estimator track ended leaves the formation at once, and the planner reallocates
-the others to an N-1 formation on the same step. If it is heard again it is told to hold and land,
-or rejoins when the mission says ``timeouts.rejoin: true``.
+the others to an N-1 formation on the same step. Its failsafe makes it hold and land where it
+is, so until it is heard again the spot where it was last seen is an obstacle to the others (a
+small sphere). If it is heard again it is told to hold and land, or rejoins when the mission
+says ``timeouts.rejoin: true``.
 
 On cancellation (Ctrl-C) and on any failure after take-off, everyone still flying is told to land.
 """
@@ -28,6 +30,7 @@ import numpy as np
 from gcs.clock import Clock
 from gcs.estimator import SwarmEstimator
 from gcs.mission import Mission
+from gcs.obstacles import Sphere
 from gcs.planner import Planner
 from gcs.steplog import StepLogWriter
 from gcs.tracker import MissionTracker
@@ -36,6 +39,9 @@ from links.base import CommandError, LandedState, VehicleHandle, VehicleTelemetr
 __all__ = ["MissionAborted", "Phase", "Status", "Supervisor"]
 
 log = logging.getLogger(__name__)
+
+LOST_RADIUS_M = 0.15  # a lost vehicle, as an obstacle: about a Crazyflie's size plus margin
+LOST_INFLUENCE_M = 0.6  # its d_0
 
 
 class Phase(str, enum.Enum):
@@ -247,6 +253,16 @@ class Supervisor:
                     self._event("vehicle_back", "told to hold and land", vid)
                     self._background(self._hold_and_land(h))
 
+    def _lost_obstacles(self) -> tuple[Sphere, ...]:
+        """Where each lost vehicle was last seen, as a sphere the others keep away from."""
+        out = []
+        for vid in sorted(self.lost):
+            tel = self.handles[vid].telemetry()
+            if tel is not None and tel.position is not None and np.all(np.isfinite(tel.position)):
+                out.append(Sphere(tuple(float(x) for x in tel.position), LOST_RADIUS_M,
+                                  influence=LOST_INFLUENCE_M))
+        return tuple(out)
+
     def _background(self, coro: Awaitable[None]) -> None:
         task = asyncio.ensure_future(coro)
         self._tasks.add(task)
@@ -294,7 +310,7 @@ class Supervisor:
             if len(ids) == 0:
                 continue
             goal = self.tracker.current_goal
-            plan = self.planner.step(q, goal, ids)
+            plan = self.planner.step(q, goal, ids, self._lost_obstacles())
             for vid, u in zip(ids, plan.velocity, strict=True):
                 self.handles[vid].set_velocity(u)
             sep = self.tracker.observe(self._t(), ids, q, plan.obstacle_distance,

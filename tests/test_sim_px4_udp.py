@@ -6,6 +6,7 @@ conditions with timeouts; nothing here asserts on timing.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import io
 import os
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.mavlink import SimOptions, SimSwarm, run_sim
+from sim.mavlink import SimOptions, SimSwarm, add_sim_arguments, run_sim
 from sim.mavlink.swarm import port_plan
 
 M = mavlink
@@ -354,3 +355,17 @@ def test_cli_rejects_unknown_parameters():
         timeout=30,
     )
     assert proc.returncode == 2 and "NOPE" in proc.stderr
+
+
+def test_cli_options_parse_positions_ports_and_params():
+    parser = add_sim_arguments(argparse.ArgumentParser())
+    ns = parser.parse_args(["--position", "0,0,0", "--position", "1.5,-2,0", "--shared-port",
+                            "--gcs-port", "15000", "--param", "com_of_loss_t=0.5"])
+    opts = SimOptions.from_namespace(ns)
+    assert opts.vehicles == 2 and opts.shared_port and opts.gcs_port == 15000
+    assert opts.params == (("COM_OF_LOSS_T", 0.5),)
+    np.testing.assert_allclose(opts.start_positions(), [[0, 0, 0], [1.5, -2, 0]])
+    grid = SimOptions(vehicles=5, spacing=2.0).start_positions()
+    assert grid.shape == (5, 3) and len({tuple(p) for p in grid}) == 5
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--position", "1,2"])

@@ -14,19 +14,24 @@ does about it (cflib itself is never modified):
   timeout around connecting.
 - It never notices a peer that falls silent (only ICMP "port unreachable" raises a link error) ->
   the link runs its own loss watchdog on received packets.
-- ``close()`` joins a receive thread that blocks in ``recv`` with a 1 s timeout, so closing takes
-  about 1 s -> the link closes on a worker thread and several links close concurrently.
+- ``Crazyflie.close_link`` joins its packet-handler thread, which waits up to 1 s in the driver's
+  queue once packets stop -> :func:`close_link_quickly` wakes it with empty queue items.
+- During ``close_link``, cflib's latency-ping thread may still send on the closing socket; the
+  driver's error callback then makes that thread join itself (RuntimeError in a cflib thread) ->
+  :func:`close_link_quickly` stops the ping thread first.
 
 None of these needed a replacement driver class.
 """
 
 from __future__ import annotations
 
+import queue
 import threading
 
 import cflib.crtp
+from cflib.crazyflie import Crazyflie
 
-__all__ = ["ensure_drivers"]
+__all__ = ["close_link_quickly", "driver_inbox", "ensure_drivers"]
 
 _lock = threading.Lock()
 
@@ -36,3 +41,36 @@ def ensure_drivers() -> None:
     with _lock:
         if not cflib.crtp.CLASSES:
             cflib.crtp.init_drivers()
+
+
+def driver_inbox(cf: Crazyflie) -> object:
+    """The open driver's receive queue (keep it: cflib drops the driver on a link error)."""
+    return getattr(cf.link, "in_queue", None)
+
+
+def close_link_quickly(cf: Crazyflie, inbox: object = None) -> None:
+    """``cf.close_link()`` without its races and its 1 s wait (blocking; run it on a worker).
+
+    The packet handler blocks in the driver's ``in_queue.get(timeout=1)``; ``None`` items make
+    it loop, notice that the link is gone and exit. ``inbox`` is that queue as
+    :func:`driver_inbox` saw it (the current driver's by default); without one, cflib closes
+    the slow way.
+    """
+    cf.link_statistics.stop()
+    if inbox is None:
+        inbox = driver_inbox(cf)
+    done = threading.Event()
+
+    def nudge() -> None:
+        while not done.wait(0.01):
+            inbox.put(None)  # type: ignore[union-attr]
+
+    nudger = threading.Thread(target=nudge, name="cf-close-nudge", daemon=True)
+    if isinstance(inbox, queue.Queue):
+        nudger.start()
+    try:
+        cf.close_link()
+    finally:
+        done.set()
+        if nudger.is_alive():
+            nudger.join(1.0)

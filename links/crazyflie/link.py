@@ -28,7 +28,7 @@ from cflib.crazyflie.log import LogConfig
 from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
 
 from links.base import CommandError, CommandTimeout, Link, LinkCounters, LinkEvent, VehicleHandle
-from links.crazyflie.drivers import ensure_drivers
+from links.crazyflie.drivers import close_link_quickly, driver_inbox, ensure_drivers
 from links.crazyflie.frames import CrazyflieFrame
 from links.crazyflie.options import CrazyflieLinkOptions
 from links.crazyflie.telemetry import RateQuality, StampUnwrapper, state_block_variables
@@ -74,6 +74,7 @@ class CrazyflieLink(Link):
         self._radio_quality: tuple[float, float] | None = None  # (0..1, time)
         self._waiters: dict[tuple[int, int], list[asyncio.Future[bytes]]] = {}
         self._log_config: LogConfig | None = None
+        self._inbox: object = None  # the cflib driver's receive queue, for a quick close
 
     # --- Link -----------------------------------------------------------------------------------
     def vehicles(self) -> dict[str, VehicleHandle]:
@@ -109,6 +110,7 @@ class CrazyflieLink(Link):
         cf.add_port_callback(CRTPPort.SETPOINT_HL, self._on_reply)
         cf.add_port_callback(CRTPPort.SUPERVISOR, self._on_reply)
         await asyncio.to_thread(cf.open_link, self.uri)
+        self._inbox = driver_inbox(cf)
         try:
             await asyncio.wait_for(connected, self.options.connect_timeout_s)
             self.protocol_version = cf.platform.get_protocol_version()
@@ -129,7 +131,7 @@ class CrazyflieLink(Link):
         self._emit_event(vid, LinkEvent.VEHICLE_SEEN, self.uri)
 
     async def close(self) -> None:
-        """Stop the keep-alive and close cflib's link (about 1 s: see :mod:`.drivers`).
+        """Stop the keep-alive and close cflib's link.
 
         cflib's ``close_link`` sends a zero-thrust set point: a Crazyflie still flying when its
         link closes stops its motors (land first).
@@ -293,10 +295,7 @@ class CrazyflieLink(Link):
             return
         self._closing = True
         try:
-            # cflib's ping thread first: if it sends while close_link closes the UDP socket, the
-            # driver's error callback makes that thread join itself (a race in cflib 0.1.34).
-            await asyncio.to_thread(cf.link_statistics.stop)
-            await asyncio.to_thread(cf.close_link)
+            await asyncio.to_thread(close_link_quickly, cf, self._inbox)
         except Exception as e:  # closing must not raise; cflib's threads may already be gone
             log.warning("closing %s: %s", self.uri, e)
 

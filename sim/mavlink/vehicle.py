@@ -3,7 +3,8 @@
 :class:`Px4Vehicle` holds what PX4's commander and navigator decide (armed, flight mode,
 failsafes, home, the active set point) and writes its row of
 :class:`~sim.mavlink.control.ControlTargets`; it never touches sockets or clocks. ``handle`` takes
-one decoded MAVLink message and returns the replies; ``update`` runs the periodic logic (auto
+one decoded MAVLink message and returns the replies (the handlers live in
+:mod:`sim.mavlink.commands`); ``update`` runs the periodic logic (auto
 disarm, offboard-loss failsafe, takeoff completion, RTL phases) and returns any messages that
 produces (STATUSTEXT). Times are seconds on the caller's clock; positions world ENU.
 
@@ -19,31 +20,24 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from .commands import MESSAGES, Out, Result, statustext
 from .control import ControlTargets
 from .frames import GeoOrigin
-from .params import ParamTable, decode_wire_value
-from .px4 import NavState, base_mode_for, custom_mode_for, nav_state_from_custom
-from .setpoints import Setpoint, parse_local_ned
-from .telemetry import autopilot_version, home_position
+from .params import ParamTable
+from .px4 import NavState, base_mode_for, custom_mode_for
+from .setpoints import Setpoint
 
 __all__ = ["Failsafe", "Px4Vehicle", "StreamControl", "Truth"]
 
 M = mavlink
-FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
 TAKEOFF_ACCEPT_M = 0.1
 RTL_ACCEPT_M = 0.3
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-MAX_ALTITUDE_M = 100_000.0  # beyond this an altitude is nonsense (and overflows int32 mm)
-
-Out = list[M.MAVLink_message]
-Result = tuple[int, Out]  # MAV_RESULT and the messages to send before the COMMAND_ACK
 
 
 class StreamControl(Protocol):
@@ -86,16 +80,6 @@ class VehicleCounters:
     extra: dict[str, int] = field(default_factory=dict)
 
 
-def _statustext(severity: int, text: str) -> M.MAVLink_statustext_message:
-    return M.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
-
-
-def _param_name(raw: object) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0]
-
-
 def _dist_xy(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.hypot(a[0] - b[0], a[1] - b[1]))
 
@@ -134,7 +118,7 @@ class Px4Vehicle:
         self.failsafe = Failsafe.NONE
         self.setpoint: Setpoint | None = None
         self._targets = targets
-        self._streams = streams
+        self.streams = streams
         self._position_ready_at = boot_s + position_ready_s
         self._position_lost = False
         self._failsafe_since = 0.0
@@ -150,37 +134,16 @@ class Px4Vehicle:
         self._remaining = 1.0
         self._battery_level = 0
         self._dirty = True
-        self._handlers: dict[str, Callable[[M.MAVLink_message, float, Truth], Out]] = {
-            "COMMAND_LONG": self._on_command_long,
-            "COMMAND_INT": self._on_command_int,
-            "SET_MODE": self._on_set_mode,
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "PING": self._on_ping,
-            "TIMESYNC": self._on_timesync,
-        }
-        self._commands: dict[int, Callable[[list[float], float, Truth], Result]] = {
-            M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
-            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            M.MAV_CMD_NAV_LAND: self._cmd_land,
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
-            M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            M.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
-            M.MAV_CMD_DO_FLIGHTTERMINATION: self._cmd_terminate,
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
-            M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
-            M.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home,
-        }
 
     # ----------------------------------------------------------------- state others read
 
     def position_valid(self, now: float) -> bool:
         """True once the (simulated) estimator has a position, unless a test took it away."""
         return now >= self._position_ready_at and not self._position_lost
+
+    def mark_dirty(self) -> None:
+        """Something the control targets depend on changed: rewrite them at the next chance."""
+        self._dirty = True
 
     def set_position_lost(self, lost: bool) -> None:
         """Test hook: make the position estimate (in)valid, like losing mocap or GPS."""
@@ -254,7 +217,7 @@ class Px4Vehicle:
 
     def handle(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
         """Replies to one message from the ground (possibly none)."""
-        handler = self._handlers.get(msg.get_type())
+        handler = MESSAGES.get(msg.get_type())
         if handler is None:
             return []
         target_system = getattr(msg, "target_system", 0)
@@ -265,7 +228,7 @@ class Px4Vehicle:
         ):
             self.counters.not_for_me += 1
             return []
-        out = handler(msg, now, truth)
+        out = handler(self, msg, now, truth)
         self._apply_targets(truth)
         return out
 
@@ -282,202 +245,12 @@ class Px4Vehicle:
         self._apply_targets(truth)
         return out
 
-    # ----------------------------------------------------------------- messages
-
-    def _ack(self, command: int, result: int, msg: M.MAVLink_message) -> M.MAVLink_message:
-        return M.MAVLink_command_ack_message(
-            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-        )
-
-    def _run_command(
-        self, command: int, params: list[float], msg: M.MAVLink_message, now: float, truth: Truth
-    ) -> Out:
-        self.counters.commands += 1
-        handler = self._commands.get(command)
-        if handler is None:
-            return [self._ack(command, M.MAV_RESULT_UNSUPPORTED, msg)]
-        result, out = handler(params, now, truth)
-        return [*out, self._ack(command, result, msg)]
-
-    def _on_command_long(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        params = [float(getattr(msg, f"param{k}")) for k in range(1, 8)]
-        return self._run_command(int(msg.command), params, msg, now, truth)
-
-    def _on_command_int(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        scale = 1e-7 if int(msg.frame) in GLOBAL_FRAMES else 1.0
-        params = [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
-                  msg.x * scale, msg.y * scale, float(msg.z)]
-        return self._run_command(int(msg.command), params, msg, now, truth)
-
-    def _on_set_mode(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        custom = int(msg.custom_mode)
-        params = [float(msg.base_mode), float((custom >> 16) & 0xFF), float((custom >> 24) & 0xFF),
-                  0.0, 0.0, 0.0, 0.0]
-        # PX4 turns SET_MODE into MAV_CMD_DO_SET_MODE and acknowledges that command.
-        return self._run_command(M.MAV_CMD_DO_SET_MODE, params, msg, now, truth)
-
-    def _on_setpoint(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        sp = parse_local_ned(msg, truth.yaw, now)
-        if sp is None or not sp.moves:
-            self.counters.setpoints_rejected += 1
-            return []
-        self.counters.setpoints += 1
-        self.setpoint = sp
-        if self.nav == NavState.OFFBOARD:
-            self._dirty = True
-        return []
-
-    def _on_param_request_list(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        return [self.params.param_value_message(name) for name in self.params]
-
-    def _on_param_request_read(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        index = int(msg.param_index)
-        name = self.params.name_at(index) if index >= 0 else _param_name(msg.param_id)
-        if name is None or self.params.spec(name) is None:
-            self.counters.unknown_params += 1
-            return []  # PX4 stays silent about parameters it does not have
-        return [self.params.param_value_message(name)]
-
-    def _on_param_set(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        name = _param_name(msg.param_id)
-        spec = self.params.spec(name)
-        if spec is None:
-            self.counters.unknown_params += 1
-            return []
-        value = decode_wire_value(float(msg.param_value), int(msg.param_type), spec.type)
-        if value is not None:
-            self.params.set(name, value)
-            self._dirty = True
-        # The answer carries the value now in force, whether or not it changed.
-        return [self.params.param_value_message(name)]
-
-    def _on_ping(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        if msg.target_system != 0:
-            return []  # a reply to someone's ping, not a request
-        return [M.MAVLink_ping_message(
-            msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
-        )]
-
-    def _on_timesync(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        if msg.tc1 != 0:
-            return []
-        return [M.MAVLink_timesync_message(int(now * 1e9), int(msg.ts1))]
-
-    # ----------------------------------------------------------------- commands
-
-    def _cmd_arm_disarm(self, p: list[float], now: float, truth: Truth) -> Result:
-        action = round(p[0]) if math.isfinite(p[0]) else -1
-        forced = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
-        if action == 1:
-            if self.armed:
-                return M.MAV_RESULT_ACCEPTED, []
-            ok, reason = (True, "") if forced else self.can_arm(now, truth.remaining)
-            if not ok:
-                return M.MAV_RESULT_TEMPORARILY_REJECTED, [
-                    _statustext(M.MAV_SEVERITY_CRITICAL, f"Arming denied: {reason}")
-                ]
-            self._arm(now, truth)
-            armed = _statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
-            return M.MAV_RESULT_ACCEPTED, [armed]
-        if action == 0:
-            if not self.armed:
-                return M.MAV_RESULT_ACCEPTED, []
-            if not forced and not truth.on_ground:
-                return M.MAV_RESULT_TEMPORARILY_REJECTED, [
-                    _statustext(M.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
-                ]
-            return M.MAV_RESULT_ACCEPTED, self._disarm("external command")
-        return M.MAV_RESULT_DENIED, []
-
-    def _cmd_takeoff(self, p: list[float], now: float, truth: Truth) -> Result:
-        if not self.armed:
-            return M.MAV_RESULT_TEMPORARILY_REJECTED, [
-                _statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
-            ]
-        if not self.position_valid(now):
-            return M.MAV_RESULT_TEMPORARILY_REJECTED, [
-                _statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied: no position estimate")
-            ]
-        alt = _finite(p[6])
-        if abs(alt) > MAX_ALTITUDE_M:
-            return M.MAV_RESULT_DENIED, []
-        target = alt - self.origin.alt_m if math.isfinite(alt) else None
-        self._enter(NavState.AUTO_TAKEOFF, truth, takeoff_z=target)
-        return M.MAV_RESULT_ACCEPTED, []
-
-    def _cmd_land(self, p: list[float], now: float, truth: Truth) -> Result:
-        self._enter(NavState.AUTO_LAND, truth)
-        landing = _statustext(M.MAV_SEVERITY_INFO, "Landing at current position")
-        return M.MAV_RESULT_ACCEPTED, [landing]
-
-    def _cmd_rtl(self, p: list[float], now: float, truth: Truth) -> Result:
-        return self._request_mode(NavState.AUTO_RTL, now, truth)
-
-    def _cmd_set_mode(self, p: list[float], now: float, truth: Truth) -> Result:
-        base = int(_finite(p[0], 0.0))
-        if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return M.MAV_RESULT_DENIED, []  # base-mode-only requests map to RC/mission modes
-        want = nav_state_from_custom(int(_finite(p[1], 0.0)), int(_finite(p[2], 0.0)))
-        if want is None:
-            return M.MAV_RESULT_DENIED, []
-        return self._request_mode(want, now, truth)
-
-    def _cmd_set_home(self, p: list[float], now: float, truth: Truth) -> Result:
-        if _finite(p[0], 0.0) > 0.5:
-            self.home = truth.position.copy()
-        elif (all(math.isfinite(v) for v in p[4:7]) and abs(p[4]) <= 90 and abs(p[5]) <= 180
-              and abs(p[6]) <= MAX_ALTITUDE_M):
-            self.home = self.origin.to_enu(p[4], p[5], p[6])
-        else:
-            return M.MAV_RESULT_DENIED, []
-        return M.MAV_RESULT_ACCEPTED, [home_position(self)]
-
-    def _cmd_terminate(self, p: list[float], now: float, truth: Truth) -> Result:
-        if _finite(p[0], 0.0) <= 0.5:
-            return M.MAV_RESULT_ACCEPTED, []
-        if not self.armed:
-            return M.MAV_RESULT_DENIED, []
-        out = self._disarm("flight termination")
-        self.nav = self.user_nav = NavState.TERMINATION
-        return M.MAV_RESULT_ACCEPTED, out
-
-    def _cmd_set_message_interval(self, p: list[float], now: float, truth: Truth) -> Result:
-        msg_id, interval = int(_finite(p[0], -1.0)), _finite(p[1], 0.0)
-        ok = self._streams.set_message_interval(self.index, msg_id, interval)
-        return (M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED), []
-
-    def _cmd_get_message_interval(self, p: list[float], now: float, truth: Truth) -> Result:
-        msg_id = int(_finite(p[0], -1.0))
-        interval = self._streams.message_interval_us(self.index, msg_id)
-        if interval is None:
-            return M.MAV_RESULT_DENIED, []
-        return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msg_id, interval)]
-
-    def _cmd_request_message(self, p: list[float], now: float, truth: Truth) -> Result:
-        msg_id = int(_finite(p[0], -1.0))
-        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAV_RESULT_ACCEPTED, [autopilot_version(self.system_id)]
-        if self._streams.message_interval_us(self.index, msg_id) is None:
-            return M.MAV_RESULT_UNSUPPORTED, []
-        msg = self._streams.build_message(self.index, msg_id, now)
-        if msg is None:
-            return M.MAV_RESULT_TEMPORARILY_REJECTED, []
-        return M.MAV_RESULT_ACCEPTED, [msg]
-
-    def _cmd_request_capabilities(self, p: list[float], now: float, truth: Truth) -> Result:
-        if _finite(p[0], 0.0) < 0.5:
-            return M.MAV_RESULT_ACCEPTED, []
-        return M.MAV_RESULT_ACCEPTED, [autopilot_version(self.system_id)]
-
-    def _cmd_get_home(self, p: list[float], now: float, truth: Truth) -> Result:
-        return M.MAV_RESULT_ACCEPTED, [home_position(self)]
-
     # ----------------------------------------------------------------- modes
 
-    def _request_mode(self, want: NavState, now: float, truth: Truth) -> Result:
+    def request_mode(self, want: NavState, now: float, truth: Truth) -> Result:
         def refuse(reason: str) -> Result:
             text = f"{want.name} denied: {reason}"
-            return M.MAV_RESULT_TEMPORARILY_REJECTED, [_statustext(M.MAV_SEVERITY_CRITICAL, text)]
+            return M.MAV_RESULT_TEMPORARILY_REJECTED, [statustext(M.MAV_SEVERITY_CRITICAL, text)]
 
         if want in (NavState.MANUAL, NavState.STAB, NavState.ACRO):
             return refuse("no manual control")
@@ -491,10 +264,10 @@ class Px4Vehicle:
             return refuse("no position estimate")
         if want == self.nav and self.failsafe == Failsafe.NONE:
             return M.MAV_RESULT_ACCEPTED, []
-        self._enter(want, truth)
+        self.enter(want, truth)
         return M.MAV_RESULT_ACCEPTED, []
 
-    def _enter(self, nav: NavState, truth: Truth, takeoff_z: float | None = None) -> None:
+    def enter(self, nav: NavState, truth: Truth, takeoff_z: float | None = None) -> None:
         """The user (a command) selects ``nav``: any failsafe ends."""
         self.user_nav = self.nav = nav
         self.failsafe = Failsafe.NONE
@@ -515,7 +288,7 @@ class Px4Vehicle:
             self._rtl_z = max(pos[2], self.home[2] + self.params["RTL_RETURN_ALT"])
         self._dirty = True
 
-    def _arm(self, now: float, truth: Truth) -> None:
+    def arm(self, now: float, truth: Truth) -> None:
         self.armed = True
         self._armed_at = now
         self._took_off = False
@@ -523,7 +296,7 @@ class Px4Vehicle:
         self.home = truth.position.copy()  # PX4 sets home on arming (COM_HOME_EN)
         self._remember(self.nav, truth)
 
-    def _disarm(self, reason: str) -> Out:
+    def disarm(self, reason: str) -> Out:
         self.armed = False
         self._took_off = False
         self._landed_since = None
@@ -531,7 +304,7 @@ class Px4Vehicle:
             self.user_nav = self.nav
             self.failsafe = Failsafe.NONE
         self._dirty = True
-        return [_statustext(M.MAV_SEVERITY_INFO, f"Disarmed by {reason}")]
+        return [statustext(M.MAV_SEVERITY_INFO, f"Disarmed by {reason}")]
 
     # ----------------------------------------------------------------- periodic logic
 
@@ -545,18 +318,18 @@ class Px4Vehicle:
                 self._landed_since = now
             delay = self.params["COM_DISARM_LAND"]
             if delay > 0 and now - self._landed_since >= delay:
-                return self._disarm("auto disarm: landed")
+                return self.disarm("auto disarm: landed")
             return []
         delay = self.params["COM_DISARM_PRFLT"]
         if delay > 0 and now - self._armed_at >= delay:
-            return self._disarm("auto disarm: no takeoff")
+            return self.disarm("auto disarm: no takeoff")
         return []
 
     def _failsafes(self, now: float, truth: Truth) -> Out:
         if not self.position_valid(now):
             if self.nav != NavState.AUTO_LAND and not truth.on_ground:
                 self._failsafe_to(NavState.AUTO_LAND, truth)
-                return [_statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe: no position, descending")]
+                return [statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe: no position, descending")]
             return []
         if self.user_nav != NavState.OFFBOARD:
             return []
@@ -566,7 +339,7 @@ class Px4Vehicle:
             self._failsafe_since = now
             self.nav = NavState.AUTO_LOITER
             self._remember(self.nav, truth)
-            out = [_statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard, hold")]
+            out = [statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard, hold")]
             if self.params["COM_FAIL_ACT_T"] <= 0:
                 out += self._offboard_loss_action(truth)
             return out
@@ -575,7 +348,7 @@ class Px4Vehicle:
                 self.failsafe = Failsafe.NONE
                 self.nav = NavState.OFFBOARD
                 self._dirty = True
-                return [_statustext(M.MAV_SEVERITY_INFO, "Failsafe cleared: offboard back")]
+                return [statustext(M.MAV_SEVERITY_INFO, "Failsafe cleared: offboard back")]
             if now - self._failsafe_since >= self.params["COM_FAIL_ACT_T"]:
                 return self._offboard_loss_action(truth)
         return []
@@ -583,13 +356,13 @@ class Px4Vehicle:
     def _offboard_loss_action(self, truth: Truth) -> Out:
         action = int(self.params["COM_OBL_RC_ACT"])
         if action in (6, 7):
-            out = self._disarm("offboard loss failsafe")
+            out = self.disarm("offboard loss failsafe")
             if action == 6:
                 self.nav = self.user_nav = NavState.TERMINATION
             return out
         nav = {3: NavState.AUTO_RTL, 5: NavState.AUTO_LOITER}.get(action, NavState.AUTO_LAND)
         self._failsafe_to(nav, truth)
-        return [_statustext(M.MAV_SEVERITY_CRITICAL, f"Failsafe: no offboard, {nav.name}")]
+        return [statustext(M.MAV_SEVERITY_CRITICAL, f"Failsafe: no offboard, {nav.name}")]
 
     def _failsafe_to(self, nav: NavState, truth: Truth) -> None:
         self.failsafe = Failsafe.ACTION
@@ -625,7 +398,7 @@ class Px4Vehicle:
         self._dirty = True
         text = ("Low battery", "Critical battery", "Emergency battery", "Battery empty")[level - 1]
         severity = M.MAV_SEVERITY_WARNING if level == 1 else M.MAV_SEVERITY_CRITICAL
-        return [_statustext(severity, text)]
+        return [statustext(severity, text)]
 
     # ----------------------------------------------------------------- control targets
 

@@ -1,0 +1,288 @@
+"""How a simulated PX4 vehicle answers MAVLink: message handlers and command handlers.
+
+Each handler takes the vehicle, the decoded message (or a command's seven parameters), the time
+and the plant's truth, changes the vehicle through its small internal API (``enter``, ``arm``,
+``disarm``, ``request_mode``, ``mark_dirty``) and returns what to send back. Commands end with a
+COMMAND_ACK carrying an honest MAV_RESULT; refusals say why in a STATUSTEXT, as PX4's do.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from .params import decode_wire_value
+from .px4 import NavState, nav_state_from_custom
+from .setpoints import parse_local_ned
+from .telemetry import autopilot_version, home_position
+
+if TYPE_CHECKING:
+    from .vehicle import Px4Vehicle, Truth
+
+__all__ = ["COMMANDS", "MESSAGES", "ack", "run_command", "statustext"]
+
+M = mavlink
+Out = list[M.MAVLink_message]
+Result = tuple[int, Out]  # MAV_RESULT and the messages to send before the COMMAND_ACK
+FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+MAX_ALTITUDE_M = 100_000.0  # beyond this an altitude is nonsense (and overflows int32 mm)
+
+
+def statustext(severity: int, text: str) -> M.MAVLink_statustext_message:
+    """STATUSTEXT (at most 50 characters, as one chunk)."""
+    return M.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+
+
+def _param_name(raw: object) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def _finite(value: float, default: float = math.nan) -> float:
+    return value if isinstance(value, float) and math.isfinite(value) else default
+
+
+def ack(command: int, result: int, msg: M.MAVLink_message) -> M.MAVLink_message:
+    """COMMAND_ACK addressed to whoever sent ``msg``."""
+    return M.MAVLink_command_ack_message(
+        command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+    )
+
+
+def run_command(
+    v: Px4Vehicle, command: int, params: list[float], msg: M.MAVLink_message, now: float,
+    truth: Truth,
+) -> Out:
+    """Run one command (COMMAND_LONG, COMMAND_INT or SET_MODE) and acknowledge it."""
+    v.counters.commands += 1
+    handler = COMMANDS.get(command)
+    if handler is None:
+        return [ack(command, M.MAV_RESULT_UNSUPPORTED, msg)]
+    result, out = handler(v, params, now, truth)
+    return [*out, ack(command, result, msg)]
+
+
+def on_command_long(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    params = [float(getattr(msg, f"param{k}")) for k in range(1, 8)]
+    return run_command(v, int(msg.command), params, msg, now, truth)
+
+
+def on_command_int(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    scale = 1e-7 if int(msg.frame) in GLOBAL_FRAMES else 1.0
+    params = [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
+              msg.x * scale, msg.y * scale, float(msg.z)]
+    return run_command(v, int(msg.command), params, msg, now, truth)
+
+
+def on_set_mode(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    custom = int(msg.custom_mode)
+    params = [float(msg.base_mode), float((custom >> 16) & 0xFF), float((custom >> 24) & 0xFF),
+              0.0, 0.0, 0.0, 0.0]
+    # PX4 turns SET_MODE into MAV_CMD_DO_SET_MODE and acknowledges that command.
+    return run_command(v, M.MAV_CMD_DO_SET_MODE, params, msg, now, truth)
+
+
+def on_setpoint(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    sp = parse_local_ned(msg, truth.yaw, now)
+    if sp is None or not sp.moves:
+        v.counters.setpoints_rejected += 1
+        return []
+    v.counters.setpoints += 1
+    v.setpoint = sp
+    if v.nav == NavState.OFFBOARD:
+        v.mark_dirty()
+    return []
+
+
+def on_param_request_list(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    return [v.params.param_value_message(name) for name in v.params]
+
+
+def on_param_request_read(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    index = int(msg.param_index)
+    name = v.params.name_at(index) if index >= 0 else _param_name(msg.param_id)
+    if name is None or v.params.spec(name) is None:
+        v.counters.unknown_params += 1
+        return []  # PX4 stays silent about parameters it does not have
+    return [v.params.param_value_message(name)]
+
+
+def on_param_set(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    name = _param_name(msg.param_id)
+    spec = v.params.spec(name)
+    if spec is None:
+        v.counters.unknown_params += 1
+        return []
+    value = decode_wire_value(float(msg.param_value), int(msg.param_type), spec.type)
+    if value is not None:
+        v.params.set(name, value)
+        v.mark_dirty()
+    # The answer carries the value now in force, whether or not it changed.
+    return [v.params.param_value_message(name)]
+
+
+def on_ping(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    if msg.target_system != 0:
+        return []  # a reply to someone's ping, not a request
+    return [M.MAVLink_ping_message(
+        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+    )]
+
+
+def on_timesync(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    if msg.tc1 != 0:
+        return []
+    return [M.MAVLink_timesync_message(int(now * 1e9), int(msg.ts1))]
+
+
+def cmd_arm_disarm(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    action = round(p[0]) if math.isfinite(p[0]) else -1
+    forced = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
+    if action == 1:
+        if v.armed:
+            return M.MAV_RESULT_ACCEPTED, []
+        ok, reason = (True, "") if forced else v.can_arm(now, truth.remaining)
+        if not ok:
+            return M.MAV_RESULT_TEMPORARILY_REJECTED, [
+                statustext(M.MAV_SEVERITY_CRITICAL, f"Arming denied: {reason}")
+            ]
+        v.arm(now, truth)
+        armed = statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
+        return M.MAV_RESULT_ACCEPTED, [armed]
+    if action == 0:
+        if not v.armed:
+            return M.MAV_RESULT_ACCEPTED, []
+        if not forced and not truth.on_ground:
+            return M.MAV_RESULT_TEMPORARILY_REJECTED, [
+                statustext(M.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            ]
+        return M.MAV_RESULT_ACCEPTED, v.disarm("external command")
+    return M.MAV_RESULT_DENIED, []
+
+
+def cmd_takeoff(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    if not v.armed:
+        return M.MAV_RESULT_TEMPORARILY_REJECTED, [
+            statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
+        ]
+    if not v.position_valid(now):
+        return M.MAV_RESULT_TEMPORARILY_REJECTED, [
+            statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied: no position estimate")
+        ]
+    alt = _finite(p[6])
+    if abs(alt) > MAX_ALTITUDE_M:
+        return M.MAV_RESULT_DENIED, []
+    target = alt - v.origin.alt_m if math.isfinite(alt) else None
+    v.enter(NavState.AUTO_TAKEOFF, truth, takeoff_z=target)
+    return M.MAV_RESULT_ACCEPTED, []
+
+
+def cmd_land(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    v.enter(NavState.AUTO_LAND, truth)
+    landing = statustext(M.MAV_SEVERITY_INFO, "Landing at current position")
+    return M.MAV_RESULT_ACCEPTED, [landing]
+
+
+def cmd_rtl(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    return v.request_mode(NavState.AUTO_RTL, now, truth)
+
+
+def cmd_set_mode(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    base = int(_finite(p[0], 0.0))
+    if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return M.MAV_RESULT_DENIED, []  # base-mode-only requests map to RC/mission modes
+    want = nav_state_from_custom(int(_finite(p[1], 0.0)), int(_finite(p[2], 0.0)))
+    if want is None:
+        return M.MAV_RESULT_DENIED, []
+    return v.request_mode(want, now, truth)
+
+
+def cmd_set_home(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    if _finite(p[0], 0.0) > 0.5:
+        v.home = truth.position.copy()
+    elif (all(math.isfinite(v) for v in p[4:7]) and abs(p[4]) <= 90 and abs(p[5]) <= 180
+          and abs(p[6]) <= MAX_ALTITUDE_M):
+        v.home = v.origin.to_enu(p[4], p[5], p[6])
+    else:
+        return M.MAV_RESULT_DENIED, []
+    return M.MAV_RESULT_ACCEPTED, [home_position(v)]
+
+
+def cmd_terminate(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    if _finite(p[0], 0.0) <= 0.5:
+        return M.MAV_RESULT_ACCEPTED, []
+    if not v.armed:
+        return M.MAV_RESULT_DENIED, []
+    out = v.disarm("flight termination")
+    v.nav = v.user_nav = NavState.TERMINATION
+    return M.MAV_RESULT_ACCEPTED, out
+
+
+def cmd_set_message_interval(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    msg_id, interval = int(_finite(p[0], -1.0)), _finite(p[1], 0.0)
+    ok = v.streams.set_message_interval(v.index, msg_id, interval)
+    return (M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED), []
+
+
+def cmd_get_message_interval(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    msg_id = int(_finite(p[0], -1.0))
+    interval = v.streams.message_interval_us(v.index, msg_id)
+    if interval is None:
+        return M.MAV_RESULT_DENIED, []
+    return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msg_id, interval)]
+
+
+def cmd_request_message(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    msg_id = int(_finite(p[0], -1.0))
+    if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        return M.MAV_RESULT_ACCEPTED, [autopilot_version(v.system_id)]
+    if v.streams.message_interval_us(v.index, msg_id) is None:
+        return M.MAV_RESULT_UNSUPPORTED, []
+    msg = v.streams.build_message(v.index, msg_id, now)
+    if msg is None:
+        return M.MAV_RESULT_TEMPORARILY_REJECTED, []
+    return M.MAV_RESULT_ACCEPTED, [msg]
+
+
+def cmd_request_capabilities(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    if _finite(p[0], 0.0) < 0.5:
+        return M.MAV_RESULT_ACCEPTED, []
+    return M.MAV_RESULT_ACCEPTED, [autopilot_version(v.system_id)]
+
+
+def cmd_get_home(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
+    return M.MAV_RESULT_ACCEPTED, [home_position(v)]
+
+
+
+MESSAGES: dict[str, Callable[[Px4Vehicle, M.MAVLink_message, float, Truth], Out]] = {
+    "COMMAND_LONG": on_command_long,
+    "COMMAND_INT": on_command_int,
+    "SET_MODE": on_set_mode,
+    "SET_POSITION_TARGET_LOCAL_NED": on_setpoint,
+    "PARAM_REQUEST_LIST": on_param_request_list,
+    "PARAM_REQUEST_READ": on_param_request_read,
+    "PARAM_SET": on_param_set,
+    "PING": on_ping,
+    "TIMESYNC": on_timesync,
+}
+
+COMMANDS: dict[int, Callable[[Px4Vehicle, list[float], float, Truth], Result]] = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: cmd_arm_disarm,
+    M.MAV_CMD_NAV_TAKEOFF: cmd_takeoff,
+    M.MAV_CMD_NAV_LAND: cmd_land,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: cmd_rtl,
+    M.MAV_CMD_DO_SET_MODE: cmd_set_mode,
+    M.MAV_CMD_DO_SET_HOME: cmd_set_home,
+    M.MAV_CMD_DO_FLIGHTTERMINATION: cmd_terminate,
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: cmd_set_message_interval,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: cmd_get_message_interval,
+    M.MAV_CMD_REQUEST_MESSAGE: cmd_request_message,
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: cmd_request_capabilities,
+    M.MAV_CMD_GET_HOME_POSITION: cmd_get_home,
+}

@@ -1,0 +1,129 @@
+"""`gcs start` end to end on simulated PX4-like vehicles over loopback UDP and the zenoh bus."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs.mission import load_mission
+from gcs.service import ServiceOptions, run_service
+from gcs.supervisor import Phase
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = ROOT / "missions" / "short.yaml"
+
+
+def test_gcs_start_sim_short_mission(tmp_path: Path) -> None:
+    """Issue 3: 4 vehicles, an obstacle, two goals; landed, disarmed, summary and .tlog."""
+    summary, tlog, log = tmp_path / "s.json", tmp_path / "run.tlog", tmp_path / "run.jsonl"
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "start", "--mission", str(SHORT), "--sim", "-q",
+         "--summary", str(summary), "--tlog", str(tlog), "--log", str(log)],
+        capture_output=True, text=True, timeout=240, cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(summary.read_text())
+    assert s["completed"] and s["goals_reached"] == s["goals_total"] == 2
+    assert s["vehicles"] == 4
+    assert s["min_separation_m"] >= 0.2
+    assert s["min_obstacle_distance_m"] >= 0.2
+    for vid, final in s["vehicles_final"].items():
+        assert final == {"armed": False, "landed": "on_ground"}, vid
+    dump = subprocess.run(
+        [str(Path(sys.executable).parent / "mavlogdump.py"), "--types",
+         "HEARTBEAT,COMMAND_ACK,SET_POSITION_TARGET_LOCAL_NED", str(tlog)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert dump.returncode == 0, dump.stderr[-2000:]
+    out = dump.stdout
+    assert out.count("HEARTBEAT") > 20
+    assert "COMMAND_ACK" in out and "SET_POSITION_TARGET_LOCAL_NED" in out
+    # The step log is the same format as gcs simulate's: gcs report reads it.
+    from gcs.report import make_report
+
+    assert len(make_report(log, tmp_path / "report")) == 4
+
+
+def test_vehicle_silenced_mid_flight_others_reform(tmp_path: Path) -> None:
+    """Issue 3 item 5: a vehicle that stops answering leaves the formation at once; the others
+    reallocate to N-1 and finish the mission."""
+    mission = load_mission(SHORT)
+    host_box: dict = {}
+    silenced: list[str] = []
+
+    def on_status(st) -> None:
+        host = host_box.get("host")
+        if st.phase == Phase.GOALS and host is not None and not silenced and (
+                st.formation_error is not None):
+            silenced.append("c")
+            host.silence("c")
+
+    opts = ServiceOptions(summary_path=tmp_path / "s.json", on_status=on_status,
+                          on_simhost=lambda h: host_box.setdefault("host", h))
+    s = asyncio.run(asyncio.wait_for(run_service(mission, opts), 180))
+    assert silenced == ["c"]
+    assert s["vehicles_lost"] == ["c"]
+    assert s["completed"], s
+    assert s["min_separation_m"] >= 0.2
+    for vid in ("a", "b", "d"):
+        assert s["vehicles_final"][vid]["armed"] is False
+
+
+@pytest.mark.heavy
+def test_full_arrow_mission_in_real_time(tmp_path: Path) -> None:
+    """Issue 3: missions/arrow.yaml flown in real time on simulated vehicles reaches the
+    safety figures that gcs simulate reaches (about a minute)."""
+    mission = load_mission(ROOT / "missions" / "arrow.yaml")
+    s = asyncio.run(run_service(mission, ServiceOptions(summary_path=tmp_path / "s.json")))
+    assert s["completed"]
+    assert s["min_separation_m"] >= 0.2 and s["min_obstacle_distance_m"] >= 0.2
+
+
+def test_missing_vehicle_is_named_and_nothing_arms(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    from gcs.mission import parse_mission
+
+    base = load_mission(SHORT).model_dump()
+    base["vehicles"] = [*base["vehicles"][:2], {"id": "ghost", "link": f"udpin://127.0.0.1:{port}", "system_id": 9}]
+    base["timeouts"]["connect_s"] = 3.0
+    mission = parse_mission(base)
+    s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions()), 60))
+    assert not s["completed"]
+    assert "connect: timed out" in s["failure"] and "ghost" in s["failure"]
+    assert "a" not in s["failure"].split("for ")[-1]
+    assert all(v["armed"] is False for k, v in s["vehicles_final"].items() if k != "ghost")
+
+
+def test_cancel_lands_everyone() -> None:
+    """Ctrl-C (cancellation) mid-flight: every vehicle is landed before the service exits."""
+    mission = load_mission(SHORT)
+    box: dict = {}
+
+    async def main() -> None:
+        task = asyncio.ensure_future(run_service(mission, ServiceOptions(
+            on_supervisor=lambda sup: box.setdefault("sup", sup),
+            on_status=lambda st: st.phase == Phase.GOALS and box.setdefault(
+                "flying", asyncio.get_running_loop().time()),
+        )))
+        while "flying" not in box:
+            await asyncio.sleep(0.1)
+        await asyncio.sleep(2.0)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(asyncio.wait_for(main(), 180))
+    sup = box["sup"]
+    assert sup.tracker.failure == "interrupted"
+    for vid, h in sup.handles.items():
+        tel = h.telemetry()
+        assert tel is not None and tel.position[2] < 0.1, vid
