@@ -6,8 +6,9 @@ block (position + the simulator's ``sim.setpoints`` counter) at ``--log-period-m
 set point rate (per vehicle) it streams ``send_velocity_world_setpoint`` from one thread for
 ``--phase-s`` seconds and reports, per vehicle:
 
-- sent/s: set points cflib sent; accepted/s: set points the simulated firmware counted (from its
-  own counter, on its own clock); log/s: log packets cflib delivered to the callback;
+- sent/s: set points cflib sent; accepted/s: set points the simulated firmware counted (its own
+  counter); log/s: log packets delivered to cflib's callback per second of the simulator's clock
+  (counted by their timestamps, so late delivery does not shift packets between phases);
 - CPU of the simulator and of the cflib process (share of one core).
 
 N = 1 is the baseline measured in the same run; "saturates" names the first rate at which a
@@ -20,6 +21,7 @@ vehicle gets < 95 % of its set points accepted or < 90 % of its requested log ra
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import os
@@ -47,18 +49,27 @@ class Probe:
     uri: str
     cf: Crazyflie = field(default_factory=Crazyflie)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    log_count: int = 0
-    last: tuple[int, int] | None = None  # (sim ms, sim.setpoints)
+    stamps: collections.deque[int] = field(default_factory=lambda: collections.deque(maxlen=20000))
+    last: tuple[int, int] = (0, 0)  # (sim ms, sim.setpoints) of the newest log packet
     ready: threading.Event = field(default_factory=threading.Event)
 
     def on_log(self, ts: int, data: dict, _conf: LogConfig) -> None:
         with self.lock:
-            self.log_count += 1
+            self.stamps.append(ts)
             self.last = (ts, int(data["sim.setpoints"]))
 
-    def snapshot(self) -> tuple[int, tuple[int, int] | None]:
+    def snapshot(self) -> tuple[int, int]:
         with self.lock:
-            return self.log_count, self.last
+            return self.last
+
+    def log_rate(self, ts_a: int, ts_b: int) -> float:
+        """Log packets per second of the simulator's clock, stamped in (ts_a, ts_b] ms: what
+        was sent in that interval and arrived, however late cflib delivered it."""
+        if ts_b <= ts_a:
+            return 0.0
+        with self.lock:
+            count = sum(1 for t in self.stamps if ts_a < t <= ts_b)
+        return count / ((ts_b - ts_a) / 1000.0)
 
 
 def connect(probe: Probe, log_period_ms: int, timeout: float = 20.0) -> None:
@@ -104,7 +115,9 @@ def stream(probes: list[Probe], rate_hz: float, seconds: float) -> int:
             wait.wait(delay)
 
 
-def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) -> list[dict]:
+def run_count(
+    n: int, rates: list[float], phase_s: float, log_period_ms: int
+) -> tuple[list[dict], dict]:
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim.crazyflie", "-n", str(n), "--base-port", "0"],
         cwd=ROOT, stdout=subprocess.PIPE, text=True,
@@ -121,15 +134,16 @@ def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) ->
             before = [p.snapshot() for p in probes]
             cpu_sim0, cpu_me0, t0 = cpu_seconds(sim.pid), time.process_time(), time.monotonic()
             sent = stream(probes, rate, phase_s)
-            threading.Event().wait(0.1)  # let the last log packets arrive
-            after = [p.snapshot() for p in probes]
             wall = time.monotonic() - t0
             cpu_sim, cpu_me = cpu_seconds(sim.pid) - cpu_sim0, time.process_time() - cpu_me0
+            end = [p.snapshot() for p in probes]
+            threading.Event().wait(0.5)  # let late packets and the last counter values arrive
+            after = [p.snapshot() for p in probes]
             accepted, logs = [], []
-            for (c0, l0), (c1, l1) in zip(before, after, strict=True):
-                logs.append((c1 - c0) / wall)
+            for p, b, e, a in zip(probes, before, end, after, strict=True):
+                logs.append(p.log_rate(b[0], e[0]))
                 # the firmware's own count of accepted set points, over the phase
-                accepted.append((l1[1] - l0[1]) / phase_s if l0 and l1 else 0.0)
+                accepted.append((a[1] - b[1]) / phase_s)
             rows.append({
                 "n": n, "rate": rate, "sent": sent / n / phase_s,
                 "accepted_min": min(accepted), "accepted_mean": sum(accepted) / n,
@@ -139,12 +153,12 @@ def run_count(n: int, rates: list[float], phase_s: float, log_period_ms: int) ->
             })
         with ThreadPoolExecutor(max_workers=n) as pool:
             list(pool.map(lambda p: close_link_quickly(p.cf), probes))
-        return rows
-    finally:
         sim.terminate()
-        try:
-            sim.wait(10)
-        except subprocess.TimeoutExpired:
+        out, _ = sim.communicate(timeout=10)
+        final = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+        return rows, final
+    finally:
+        if sim.poll() is None:
             sim.kill()
 
 
@@ -167,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{'lost':>6} {'log/s min':>9} {'log/s mean':>10} {'cpu sim':>8} {'cpu cflib':>9}")
     baseline: dict[float, dict] = {}
     for n in counts:
-        rows = run_count(n, rates, args.phase_s, args.log_period_ms)
+        rows, final = run_count(n, rates, args.phase_s, args.log_period_ms)
         saturated = None
         for r in rows:
             print(f"{r['n']:>3} {r['rate']:>6.0f} {r['sent']:>8.1f} {r['accepted_min']:>10.1f} "
@@ -188,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
                     ratios.append(f"{r['rate']:.0f} Hz: log x{r['log_mean'] / base['log_mean']:.2f}"
                                   f" cpu sim x{r['cpu_sim'] / max(base['cpu_sim'], 1e-3):.1f}")
             print(f"    vs N={counts[0]}: " + ", ".join(ratios))
+        print(f"    simulator: worst tick lateness {1000 * final.get('max_lag_s', 0):.0f} ms, "
+              f"physics time skipped after stalls {1000 * final.get('skipped_s', 0):.0f} ms")
         print(f"    N={n}: " + ("no saturation up to the highest rate" if saturated is None
                                 else f"saturates at {saturated:.0f} Hz per vehicle "
                                      f"({saturated * n:.0f} set points/s in total)"))

@@ -93,7 +93,8 @@ def test_missing_vehicle_is_named_and_nothing_arms(tmp_path: Path) -> None:
     from gcs.mission import parse_mission
 
     base = load_mission(SHORT).model_dump()
-    base["vehicles"] = [*base["vehicles"][:2], {"id": "ghost", "link": f"udpin://127.0.0.1:{port}", "system_id": 9}]
+    ghost = {"id": "ghost", "link": f"udpin://127.0.0.1:{port}", "system_id": 9}
+    base["vehicles"] = [*base["vehicles"][:2], ghost]
     base["timeouts"]["connect_s"] = 3.0
     mission = parse_mission(base)
     s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions()), 60))

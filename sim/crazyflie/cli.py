@@ -1,7 +1,9 @@
 """``python -m sim.crazyflie``: serve N simulated Crazyflies on UDP until interrupted.
 
 Prints one JSON line ``{"uris": [...]}`` once every socket is bound (so a parent process can
-read the OS-assigned ports), and one ``{"stats": [...]}`` line when it stops.
+read the OS-assigned ports), and one ``{"stats": [...], "max_lag_s": ..., "skipped_s": ...}``
+line when it stops (per-vehicle counters; how late the physics tick ran at worst, and how much
+physics time was skipped because the host did not schedule the process).
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ async def run_swarm(
             stats.append({"index": i, "setpoints": s.setpoints, "packets_in": s.packets_in,
                           "log_packets_out": s.log_packets_out, "cut_events": s.cut_events,
                           "level_out_events": s.level_out_events})
-    emit(json.dumps({"stats": stats}))
+    emit(json.dumps({"stats": stats, "max_lag_s": round(swarm.max_lag_s, 4),
+                     "skipped_s": round(swarm.skipped_s, 4)}))
     return stats
 
 

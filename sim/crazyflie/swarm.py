@@ -115,6 +115,8 @@ class CrazyflieSwarm:
         self._task: asyncio.Task[None] | None = None
         self.steps = 0
         self.max_catch_up_steps = 40  # beyond this a stalled loop skips physics time
+        self.max_lag_s = 0.0  # worst lateness of a tick (the host did not run us)
+        self.skipped_s = 0.0  # physics time skipped after stalls
 
     # --- lifecycle ------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -218,7 +220,9 @@ class CrazyflieSwarm:
     def advance(self, now: float) -> None:
         """Run physics up to ``now`` (s) in fixed steps and send the log data that fell due."""
         steps = int((now - self._t) / self.dt)
+        self.max_lag_s = max(self.max_lag_s, now - self._t - self.dt)
         if steps > self.max_catch_up_steps:
+            self.skipped_s += (steps - self.max_catch_up_steps) * self.dt
             self._t = now - self.max_catch_up_steps * self.dt
             steps = self.max_catch_up_steps
         d, f, b = self.dynamics, self.flight, self.battery
