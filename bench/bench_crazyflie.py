@@ -11,8 +11,10 @@ set point rate (per vehicle) it streams ``send_velocity_world_setpoint`` from on
   (counted by their timestamps, so late delivery does not shift packets between phases);
 - CPU of the simulator and of the cflib process (share of one core).
 
-N = 1 is the baseline measured in the same run; "saturates" names the first rate at which a
-vehicle gets < 95 % of its set points accepted or < 90 % of its requested log rate.
+N = 1 is the baseline measured in the same run; "saturates" names the first rate at which more
+than 5 % of the set points sent are lost, cflib sends less than 90 % of the rate asked for, or a
+vehicle gets less than 90 % of its requested log rate. The simulator reports how late its physics
+tick ran at worst: on a shared machine the process is descheduled for 50-250 ms now and then.
 
     .venv/bin/python bench/bench_crazyflie.py                  # N = 1, 7, 20
     .venv/bin/python bench/bench_crazyflie.py --counts 7 --rates 50,200 --phase-s 2
@@ -188,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['accepted_mean']:>10.1f} {100 * r['lost']:>5.1f}% "
                   f"{r['log_min']:>9.1f} {r['log_mean']:>10.1f} "
                   f"{r['cpu_sim']:>8.2f} {r['cpu_cflib']:>9.2f}")
-            short_sp = r["rate"] > 0 and r["accepted_min"] < 0.95 * r["rate"]
+            short_sp = r["rate"] > 0 and (r["lost"] > 0.05 or r["sent"] < 0.9 * r["rate"])
             short_log = r["log_min"] < 0.9 * log_hz
             if saturated is None and (short_sp or short_log):
                 saturated = r["rate"]

@@ -28,10 +28,18 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _bus_options(args: argparse.Namespace) -> Any:
+    """Session options from the CLI. A process that only connects (no listen endpoint, no
+    config file) is a zenoh *client* of the one it connects to: a peer without a listening
+    endpoint cannot be reached by other peers, and peers do not forward between peers, while a
+    peer or router does route for its clients."""
     from gcs.bus.session import SessionOptions, endpoints_arg
 
+    connect, listen = endpoints_arg(args.connect), endpoints_arg(args.listen)
+    client = bool(connect and not listen and not args.zenoh_config)
+    # A client waits up to 30 s for the process it connects to (started in any order).
     return SessionOptions(config_file=Path(args.zenoh_config) if args.zenoh_config else None,
-                          connect=endpoints_arg(args.connect), listen=endpoints_arg(args.listen))
+                          connect=connect, listen=listen, mode="client" if client else None,
+                          overrides=(("connect/timeout_ms", "30000"),) if client else ())
 
 
 def _quiet_logging(verbose: bool) -> None:

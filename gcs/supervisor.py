@@ -201,8 +201,11 @@ class Supervisor:
         self._publish(phase=Phase.CONNECT, message="waiting for vehicles")
 
         def healthy(v: str) -> bool:
+            # Heard, placed, and its autopilot known (MAVLink: a HEARTBEAT came), since the
+            # commands that follow depend on which autopilot it is.
             tel = self._telemetry(v)
-            return self.handles[v].connected() and tel is not None and tel.position is not None
+            return (self.handles[v].connected() and tel is not None
+                    and tel.position is not None and tel.autopilot != "unknown")
 
         await self._wait("connect", self.mission.timeouts.connect_s, self.active, healthy)
 
@@ -217,7 +220,8 @@ class Supervisor:
         self._airborne.update(self.active)
         failed = await self._all("takeoff", self.active, lambda h: h.takeoff(alt))
         if failed:
-            raise MissionAborted("takeoff refused by " + ", ".join(failed))
+            raise MissionAborted("takeoff refused by " + "; ".join(
+                f"{v} ({e})" for v, e in failed.items()))
         floor = float(self.mission.arena.lo[2])
 
         def at_altitude(v: str) -> bool:
@@ -229,7 +233,8 @@ class Supervisor:
         failed = await self._all("velocity control", self.active,
                                  lambda h: h.start_velocity_control())
         if failed:
-            raise MissionAborted("velocity control refused by " + ", ".join(failed))
+            raise MissionAborted("velocity control refused by " + "; ".join(
+                f"{v} ({e})" for v, e in failed.items()))
 
     def _check_losses(self, now: float) -> None:
         ended = set(self.estimator.ended(now))

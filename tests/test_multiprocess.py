@@ -90,6 +90,7 @@ def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
     events: list[dict] = []
     statuses: list[dict] = []
     lock = threading.Lock()
+    killed: list[str] = []
 
     def on_state(sample: zenoh.Sample) -> None:
         with lock:
@@ -110,7 +111,7 @@ def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
                 if cond():
                     return
             for name, p in procs.items():
-                assert p.poll() is None or name == "planner", (
+                assert p.poll() is None or name in ("planner", *killed), (
                     f"{name} exited: {(tmp_path / (name + '.log')).read_text()[-2000:]}")
             time.sleep(0.1)
         logs = {n: (tmp_path / (n + ".log")).read_text()[-1500:] for n in procs}
@@ -121,8 +122,8 @@ def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
         procs["planner"] = _gcs("start", "--mission", str(mfile), "--planner-only", "-q",
                                 "--listen", endpoint, "--summary", str(summary),
                                 log=tmp_path / "planner.log")
-        time.sleep(1.0)
-        session = open_session(SessionOptions(connect=(endpoint,)))
+        session = open_session(SessionOptions(connect=(endpoint,), mode="client",
+                                              overrides=(("connect/timeout_ms", "60000"),)))
         subs = [session.declare_subscriber("swarm/mp/vehicle/*/state", on_state),
                 session.declare_subscriber("swarm/mp/events", on_event),
                 session.declare_subscriber("swarm/mp/status", on_status)]
@@ -158,6 +159,7 @@ def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
             assert vid in watch.stdout
         assert "phase=goals" in watch.stdout
         # Kill one link process: its vehicles are lost on the bus, the rest re-form.
+        killed.append("link2")
         procs["link2"].send_signal(signal.SIGKILL)
         wait_for(lambda: {e.get("vehicle_id") for e in events
                           if e.get("event") == "vehicle_lost"} >= {"e", "f"}, 30,

@@ -35,7 +35,7 @@ MAX_BLOCKS = 16
 MAX_OPS = 128
 MAX_BLOCK_BYTES = 26  # 30 minus block id and 3-byte timestamp
 CATCH_UP = 3  # packets per block and poll at most, when late
-MAX_BACKLOG_S = 0.1
+MAX_BACKLOG_S = 0.25  # host stalls of ~0.1 s are common on shared machines
 
 CMD_GET_ITEM, CMD_GET_INFO, CMD_GET_ITEM_V2, CMD_GET_INFO_V2 = 0, 1, 2, 3
 CMD_CREATE, CMD_APPEND, CMD_DELETE, CMD_START, CMD_STOP, CMD_RESET = 0, 1, 2, 3, 4, 5

@@ -114,7 +114,7 @@ class CrazyflieSwarm:
         self._errors = [0] * self.n
         self._task: asyncio.Task[None] | None = None
         self.steps = 0
-        self.max_catch_up_steps = 40  # beyond this a stalled loop skips physics time
+        self.max_catch_up_steps = 50  # 0.25 s; beyond this a stalled loop skips physics time
         self.max_lag_s = 0.0  # worst lateness of a tick (the host did not run us)
         self.skipped_s = 0.0  # physics time skipped after stalls
 
