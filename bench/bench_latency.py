@@ -36,7 +36,7 @@ class Timed(VehicleHandle):
         self.tick = tick
         self.out = out
 
-    def telemetry(self):  # noqa: ANN201
+    def telemetry(self):
         return self.inner.telemetry()
 
     def connected(self) -> bool:

@@ -22,25 +22,39 @@ kinematic model in the planning frame (world ENU; m, m/s, s):
   an optional lead, without changing the filter.
 
 Pure: the caller passes every time in; nothing here reads a clock. This module holds the
-settings, the model maths shared by both backends, the filterpy reference :class:`VehicleTrack`
-and the swarm front end :class:`SwarmEstimator`; :mod:`gcs.estimator_batch` is the vectorized
-backend applying the same rules to (N, 6) states and (N, 6, 6) covariances.
+filterpy reference :class:`VehicleTrack` and the swarm front end :class:`SwarmEstimator`, and
+re-exports the rest of the estimator's public names: the settings and result types live in
+:mod:`gcs.estimator_settings`, the model maths shared by both backends in
+:mod:`gcs.estimator_model`, and :mod:`gcs.estimator_batch` is the vectorized backend applying the
+same rules to (N, 6) states and (N, 6, 6) covariances.
 """
 
 from __future__ import annotations
 
 import contextlib
-import enum
 import itertools
 import math
 import operator
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import fields
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
-from scipy.stats import chi2
 
+from gcs.estimator_batch import BatchTracks
+from gcs.estimator_model import FilterModel, StampClock, as_time, as_vec3
+from gcs.estimator_settings import (
+    MAX_ABS_POSITION_M,
+    MAX_ABS_VELOCITY_MPS,
+    BatchResult,
+    Estimate,
+    EstimatorSettings,
+    Rejection,
+    SwarmPrediction,
+    TrackState,
+    TrackSummary,
+    UpdateResult,
+)
 from links.base import VehicleTelemetry
 
 __all__ = [
@@ -56,344 +70,6 @@ __all__ = [
     "UpdateResult",
     "VehicleTrack",
 ]
-
-# Positions beyond 1000 km, velocities beyond 1 km/s or stamps beyond ~30,000 years are corrupt
-# data, and letting them in would overflow the covariance.
-_MAX_ABS_POSITION_M = 1e6
-_MAX_ABS_VELOCITY_MPS = 1e3
-_MAX_ABS_STAMP_S = 1e12
-
-
-class Rejection(enum.IntEnum):
-    """Why a sample was not fused (the integer codes are the batch backend's)."""
-
-    NON_FINITE = 1  # NaN/inf, malformed, or absurdly large numbers
-    ENDED = 2  # the track has ended (timed out)
-    DUPLICATE = 3  # same stamp as the last accepted sample (within duplicate_tolerance_s)
-    OUT_OF_ORDER = 4  # older than the last accepted sample by less than stale_tolerance_s
-    STALE = 5  # older than the last accepted by more than stale_tolerance_s, or arrived too late
-    FUTURE = 6  # stamped after its own arrival by more than the tolerance (a corrupt stamp)
-    OUTLIER = 7  # innovation outside the chi-square gate
-
-
-class TrackState(enum.IntEnum):
-    EMPTY = 0  # no sample accepted yet
-    TRACKING = 1
-    ENDED = 2
-
-
-@dataclass(frozen=True)
-class EstimatorSettings:
-    """Estimator settings (the mission file's ``estimator:`` section maps onto these fields).
-
-    Defaults suit Crazyflie-class vehicles at up to ~1 m/s, position noise about 1 cm, 20-100 Hz
-    telemetry. Units are in the field names; docs/estimator.md explains each choice.
-    """
-
-    enabled: bool = True  # False: pass the latest delivered raw positions through (to compare)
-    backend: str = "batch"  # "batch" (numpy, any N) or "filterpy" (reference, small N)
-    model: str = "cv"  # "cv" constant velocity, "ca" constant acceleration
-    accel_spectral_density: float = 0.1  # q, m^2/s^3 (cv; for "ca" it is the jerk's, m^2/s^5)
-    position_sigma_m: float = 0.01  # measurement noise, per axis
-    velocity_sigma_mps: float = 0.05  # measurement noise of reported velocity, per axis
-    initial_velocity_sigma_mps: float = 1.0  # prior on velocity when none is reported
-    initial_accel_sigma_mps2: float = 2.0  # prior on acceleration ("ca" only)
-    gate_probability: float = 0.9999  # chi-square gate on the innovation (3 or 6 dof)
-    max_consecutive_rejections: int = 5  # this many outliers in a row re-initialize the track
-    duplicate_tolerance_s: float = 1e-6  # stamps closer than this are the same sample
-    stale_tolerance_s: float = 0.1  # older than the last accepted by more: STALE, else OUT_OF_ORDER
-    max_age_s: float = 0.5  # arrived later than this after its stamp: STALE
-    future_tolerance_s: float = 0.05  # stamped after its arrival by more: FUTURE (+ max age on
-    #                                   vehicle clocks, whose offset is learnt from the samples)
-    timeout_s: float = 1.0  # no accepted sample for this long: the track ends
-    dead_time_s: float = 0.04  # vehicle dead time added to every prediction (Eq. (8) theta)
-    lead_s: float = 0.0  # extra prediction lead, s
-    stamp_clock: str = "vehicle"  # "vehicle": stamps on the vehicle's clock; "local": the caller's
-    link_latency_s: float = 0.0  # "vehicle" clocks: the one-way latency floor the offset hides
-    clock_window_s: float = 10.0  # "vehicle" clocks: window of the offset's running minimum
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f"estimator.enabled: expected true or false, got {self.enabled!r}")
-        choices = {"backend": ("batch", "filterpy"), "model": ("cv", "ca"),
-                   "stamp_clock": ("vehicle", "local")}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"estimator.{name}: expected one of {allowed}, "
-                                 f"got {getattr(self, name)!r}")
-        positive = ("accel_spectral_density", "position_sigma_m", "velocity_sigma_mps",
-                    "initial_velocity_sigma_mps", "initial_accel_sigma_mps2", "timeout_s",
-                    "clock_window_s")
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in choices or f.name == "enabled":
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
-                value
-            ):
-                raise ValueError(f"estimator.{f.name}: expected a finite number, got {value!r}")
-            if f.name in positive and value <= 0:
-                raise ValueError(f"estimator.{f.name}: expected > 0, got {value!r}")
-            if value < 0:
-                raise ValueError(f"estimator.{f.name}: expected >= 0, got {value!r}")
-        if self.model == "ca" and self.backend != "filterpy":
-            raise ValueError("estimator.model: 'ca' (constant acceleration) needs backend "
-                             "'filterpy'; the batch backend is constant velocity only")
-        if not 0.0 < self.gate_probability < 1.0:
-            raise ValueError(f"estimator.gate_probability: expected in (0, 1), "
-                             f"got {self.gate_probability!r}")
-        if int(self.max_consecutive_rejections) != self.max_consecutive_rejections or (
-            self.max_consecutive_rejections < 1
-        ):
-            raise ValueError("estimator.max_consecutive_rejections: expected an integer >= 1, "
-                             f"got {self.max_consecutive_rejections!r}")
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, object], where: str = "estimator"
-                     ) -> EstimatorSettings:
-        """Settings from a mission file's section; unknown keys raise ValueError naming them."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{where}: unknown field(s) {unknown}; expected some of "
-                             f"{sorted(known)}")
-        return cls(**data)  # type: ignore[arg-type]
-
-    @property
-    def horizon_s(self) -> float:
-        """How far past the caller's time a prediction looks by default: dead time + lead, s."""
-        return self.dead_time_s + self.lead_s
-
-
-@dataclass(frozen=True)
-class UpdateResult:
-    """What one sample did. ``nis`` is the normalized innovation squared (squared Mahalanobis
-    distance) when the gate was evaluated, else NaN."""
-
-    accepted: bool
-    reason: Rejection | None = None
-    nis: float = math.nan
-    started: bool = False  # the sample (re)started the track from scratch
-    reacquired: bool = False  # ... because it was the K-th outlier in a row
-
-
-@dataclass(frozen=True)
-class BatchResult:
-    """Results of M samples as arrays: ``reason`` 0 where accepted, else a :class:`Rejection`."""
-
-    accepted: np.ndarray  # (M,) bool
-    reason: np.ndarray  # (M,) int
-    nis: np.ndarray  # (M,) float, NaN where the gate was not evaluated
-    started: np.ndarray  # (M,) bool
-    reacquired: np.ndarray  # (M,) bool
-
-    def __len__(self) -> int:
-        return int(self.accepted.shape[0])
-
-    def __getitem__(self, i: int) -> UpdateResult:
-        code = int(self.reason[i])
-        return UpdateResult(bool(self.accepted[i]), Rejection(code) if code else None,
-                            float(self.nis[i]), bool(self.started[i]), bool(self.reacquired[i]))
-
-    @classmethod
-    def of(cls, results: Sequence[UpdateResult]) -> BatchResult:
-        return cls(np.array([r.accepted for r in results], dtype=bool),
-                   np.array([int(r.reason or 0) for r in results], dtype=np.int64),
-                   np.array([r.nis for r in results], dtype=float),
-                   np.array([r.started for r in results], dtype=bool),
-                   np.array([r.reacquired for r in results], dtype=bool))
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A track's state (n,) ``[x y z vx vy vz (ax ay az)]`` (m, m/s, m/s^2, world ENU) and its
-    covariance (n, n), predicted to ``stamp_s`` (the vehicle's clock, s)."""
-
-    stamp_s: float
-    state: np.ndarray
-    covariance: np.ndarray
-
-    @property
-    def position(self) -> np.ndarray:
-        """(3,) m, world ENU."""
-        return self.state[:3]
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """(3,) m/s, world ENU."""
-        return self.state[3:6]
-
-
-@dataclass(frozen=True)
-class TrackSummary:
-    """A snapshot of one track: state x (n,) and covariance P (n, n) at ``last_stamp_s`` (the
-    vehicle's clock); ``clock_offset_s`` maps it to the caller's: local = stamp + offset."""
-
-    vehicle_id: str
-    state: TrackState
-    last_stamp_s: float
-    x: np.ndarray
-    P: np.ndarray
-    accepted: int
-    rejected: dict[Rejection, int]
-    consecutive_outliers: int
-    clock_offset_s: float
-
-
-@dataclass(frozen=True)
-class SwarmPrediction:
-    """Every requested vehicle predicted to one time. Rows of unknown, empty or ended tracks are
-    NaN and ``valid`` is False there. positions (N, 3) m, velocities (N, 3) m/s, world ENU;
-    covariances (N, n, n) or None."""
-
-    positions: np.ndarray
-    velocities: np.ndarray
-    covariances: np.ndarray | None
-    valid: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class FilterModel:
-    """Matrices both backends derive from the settings: transition F(dt) and process noise Q(dt)
-    of the white-noise kinematic model, measurement H and R, initial P, gate thresholds.
-
-    State order is by derivative, ``[x y z vx vy vz (ax ay az)]``. With ``order`` = 2 (cv) or 3
-    (ca), ``F = I + sum_k dt^k / k! S_k`` (S_k shifts by k derivative blocks) and ``Q`` is
-    ``Q_continuous_white_noise(order, dt, q, block_size=3, order_by_dim=False)`` in closed form:
-    block (i, j) = q dt^(2m-i-j+1) / ((m-i)! (m-j)! (2m-i-j+1)) I3, m = order - 1.
-    """
-
-    settings: EstimatorSettings
-    order: int = field(init=False)
-    n: int = field(init=False)
-    shifts: tuple[np.ndarray, ...] = field(init=False)
-    q_terms: tuple[tuple[int, float, np.ndarray], ...] = field(init=False)
-    h: dict[int, np.ndarray] = field(init=False)
-    r: dict[int, np.ndarray] = field(init=False)
-    gate: dict[int, float] = field(init=False)
-    p0: dict[int, np.ndarray] = field(init=False)
-
-    def __post_init__(self) -> None:
-        s = self.settings
-        order = 2 if s.model == "cv" else 3
-        n, m = 3 * order, order - 1
-        i3 = np.eye(3)
-
-        def block(i: int, j: int) -> np.ndarray:
-            out = np.zeros((n, n))
-            out[3 * i : 3 * i + 3, 3 * j : 3 * j + 3] = i3
-            return out
-
-        shifts = tuple(sum(block(i, i + k) for i in range(order - k)) / math.factorial(k)
-                       for k in range(1, order))
-        terms: dict[tuple[int, float], np.ndarray] = {}
-        for i in range(order):
-            for j in range(order):
-                p = 2 * m - i - j + 1
-                c = s.accel_spectral_density / (math.factorial(m - i) * math.factorial(m - j) * p)
-                terms[(p, c)] = terms.get((p, c), np.zeros((n, n))) + block(i, j)
-        h3 = np.zeros((3, n))
-        h3[:, :3] = i3
-        h6 = np.zeros((6, n))
-        h6[:, :6] = np.eye(6)
-        sp2, sv2 = s.position_sigma_m**2, s.velocity_sigma_mps**2
-        tail = [s.initial_accel_sigma_mps2**2] * 3 * (order - 2)
-        put = object.__setattr__
-        put(self, "order", order)
-        put(self, "n", n)
-        put(self, "shifts", shifts)
-        put(self, "q_terms", tuple((p, c, mat) for (p, c), mat in sorted(terms.items())))
-        put(self, "h", {3: h3, 6: h6})
-        put(self, "r", {3: np.eye(3) * sp2, 6: np.diag([sp2] * 3 + [sv2] * 3)})
-        put(self, "gate", {k: float(chi2.ppf(s.gate_probability, k)) for k in (3, 6)})
-        put(self, "p0", {3: np.diag([sp2] * 3 + [s.initial_velocity_sigma_mps**2] * 3 + tail),
-                         6: np.diag([sp2] * 3 + [sv2] * 3 + tail)})
-
-    def transition(self, dt: float) -> np.ndarray:
-        """F(dt), (n, n)."""
-        f = np.eye(self.n)
-        for k, s in enumerate(self.shifts, start=1):
-            f = f + dt**k * s
-        return f
-
-    def process_noise(self, dt: float) -> np.ndarray:
-        """Q(dt), (n, n), m^2 and (m/s)^2."""
-        q = np.zeros((self.n, self.n))
-        for p, c, mat in self.q_terms:
-            q = q + (c * dt**p) * mat
-        return q
-
-    def initial_state(self, position: np.ndarray, velocity: np.ndarray | None) -> np.ndarray:
-        """x (n,) of a (re)started track: the measured position, measured velocity or 0."""
-        x = np.zeros(self.n)
-        x[:3] = position
-        if velocity is not None:
-            x[3:6] = velocity
-        return x
-
-
-def as_vec3(value: object, limit: float) -> np.ndarray | None:
-    """``value`` as a finite float (3,) vector with every |component| <= limit, else None."""
-    try:
-        v = np.asarray(value, dtype=float).reshape(3)
-    except (TypeError, ValueError):
-        return None
-    if not (np.isfinite(v).all() and np.abs(v).max() <= limit):
-        return None
-    return v
-
-
-def as_time(value: object) -> float | None:
-    """``value`` as a finite time in seconds within the sane range, else None."""
-    try:
-        t = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return None
-    return t if math.isfinite(t) and abs(t) <= _MAX_ABS_STAMP_S else None
-
-
-class StampClock:
-    """Maps a vehicle's stamps to the caller's clock: ``local = stamp + offset``.
-
-    ``"local"`` stamps already are on the caller's clock (offset 0). ``"vehicle"`` stamps are on
-    the vehicle's own clock: the offset is the running minimum of (arrival - stamp) over a window
-    (the fastest delivery, tracking drift), minus the known latency floor ``link_latency_s``.
-    """
-
-    def __init__(self, settings: EstimatorSettings) -> None:
-        self._vehicle = settings.stamp_clock == "vehicle"
-        self._latency = settings.link_latency_s
-        self._window = settings.clock_window_s
-        self._cur_min = self._prev_min = self._cur_start = math.nan
-        # How early a sample may seem before it counts as FUTURE. On a vehicle clock a sample
-        # delivered faster than the fastest so far seems early by up to the jitter (<= max age):
-        # it is genuine and lowers the offset; only a jump beyond that is a corrupt stamp.
-        self.future_limit_s = settings.future_tolerance_s + (
-            settings.max_age_s if self._vehicle else 0.0)
-
-    @property
-    def offset_s(self) -> float:
-        if not self._vehicle or math.isnan(self._cur_min):
-            return 0.0
-        return min(self._prev_min, self._cur_min) - self._latency
-
-    def latency_of(self, stamp_s: float, received_s: float) -> float:
-        """Estimated delivery latency of a sample, s (``link_latency_s`` before the first one)."""
-        if self._vehicle and math.isnan(self._cur_min):
-            return self._latency
-        return received_s - (stamp_s + self.offset_s)
-
-    def observe(self, stamp_s: float, received_s: float) -> None:
-        if not self._vehicle:
-            return
-        d = received_s - stamp_s
-        if math.isnan(self._cur_start):
-            self._cur_min = self._prev_min = d
-            self._cur_start = received_s
-        elif received_s - self._cur_start >= self._window:
-            self._prev_min, self._cur_min, self._cur_start = self._cur_min, d, received_s
-        else:
-            self._cur_min = min(self._cur_min, d)
 
 
 class VehicleTrack:
@@ -430,8 +106,8 @@ class VehicleTrack:
         s; without it the age and future checks are skipped)."""
         s = self.settings
         stamp = as_time(stamp_s)
-        z = as_vec3(position, _MAX_ABS_POSITION_M)
-        v = None if velocity is None else as_vec3(velocity, _MAX_ABS_VELOCITY_MPS)
+        z = as_vec3(position, MAX_ABS_POSITION_M)
+        v = None if velocity is None else as_vec3(velocity, MAX_ABS_VELOCITY_MPS)
         recv = None if received_s is None else as_time(received_s)
         if (stamp is None or z is None or (velocity is not None and v is None)
                 or (received_s is not None and recv is None)):
@@ -603,8 +279,6 @@ class SwarmEstimator:
     def __init__(self, settings: EstimatorSettings | None = None) -> None:
         self.settings = settings or EstimatorSettings()
         if self.settings.backend == "batch":
-            from gcs.estimator_batch import BatchTracks  # it imports this module: import late
-
             self._tracks: _FilterpyTracks | BatchTracks = BatchTracks(self.settings)
         else:
             self._tracks = _FilterpyTracks(self.settings)
@@ -640,8 +314,8 @@ class SwarmEstimator:
         return row
 
     def _ingest_raw(self, t: VehicleTelemetry) -> None:
-        p = as_vec3(t.position, _MAX_ABS_POSITION_M)
-        v = None if t.velocity is None else as_vec3(t.velocity, _MAX_ABS_VELOCITY_MPS)
+        p = as_vec3(t.position, MAX_ABS_POSITION_M)
+        v = None if t.velocity is None else as_vec3(t.velocity, MAX_ABS_VELOCITY_MPS)
         received = as_time(t.received_s)
         if p is None or received is None or (t.velocity is not None and v is None):
             self.malformed += 1

@@ -23,13 +23,13 @@ import math
 
 import numpy as np
 
-from gcs.estimator import (
-    _MAX_ABS_POSITION_M,
-    _MAX_ABS_STAMP_S,
-    _MAX_ABS_VELOCITY_MPS,
+from gcs.estimator_model import FilterModel
+from gcs.estimator_settings import (
+    MAX_ABS_POSITION_M,
+    MAX_ABS_STAMP_S,
+    MAX_ABS_VELOCITY_MPS,
     BatchResult,
     EstimatorSettings,
-    FilterModel,
     Rejection,
     TrackState,
     TrackSummary,
@@ -194,9 +194,9 @@ class BatchTracks:
         """Samples ``sel`` whose rows ``r`` all differ; rules in VehicleTrack.update's order."""
         s = self.settings
         reason = np.zeros(sel.shape[0], dtype=np.int64)
-        good = (_finite_within(st, _MAX_ABS_STAMP_S) & _finite_within(z, _MAX_ABS_POSITION_M)
-                & (~has_v | _finite_within(v, _MAX_ABS_VELOCITY_MPS))
-                & (~has_r | _finite_within(recv, _MAX_ABS_STAMP_S)))
+        good = (_finite_within(st, MAX_ABS_STAMP_S) & _finite_within(z, MAX_ABS_POSITION_M)
+                & (~has_v | _finite_within(v, MAX_ABS_VELOCITY_MPS))
+                & (~has_r | _finite_within(recv, MAX_ABS_STAMP_S)))
         reason[~good] = Rejection.NON_FINITE
         status = self.status[r]
         reason[good & (status == _ENDED)] = Rejection.ENDED

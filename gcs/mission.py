@@ -47,6 +47,10 @@ PosFloat = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 
 
+# The link registry's schemes (links/registry.py), checked at load so a typo is a mission error.
+LINK_SCHEMES = ("sim", "udpin", "udpout", "tcp", "serial", "radio", "udp")
+
+
 class MissionError(Exception):
     """A mission file that cannot be flown; ``str()`` is the one-line message for the user."""
 
@@ -67,6 +71,10 @@ class VehicleSpec(_Model):
         if "://" not in v:
             raise ValueError("expected a link URI such as sim://, udpin://0.0.0.0:14540, "
                              "udp://127.0.0.1:19850 or radio://0/80/2M/E7E7E7E701")
+        scheme = v.split("://", 1)[0].lower()
+        if scheme not in LINK_SCHEMES:
+            raise ValueError(f"unknown link scheme {scheme}:// (expected one of "
+                             f"{', '.join(s + '://' for s in LINK_SCHEMES)})")
         return v
 
 
@@ -258,7 +266,7 @@ class Mission(_Model):
     @field_validator("estimator")
     @classmethod
     def _estimator(cls, v: dict[str, Any]) -> dict[str, Any]:
-        from gcs.estimator import EstimatorSettings
+        from gcs.estimator_settings import EstimatorSettings
 
         _build("estimator", EstimatorSettings, v)
         return v
@@ -334,7 +342,7 @@ class Mission(_Model):
     def estimator_settings(self) -> Any:
         """The ``estimator`` section as :class:`gcs.estimator.EstimatorSettings`; its track
         timeout defaults to the mission's vehicle-lost timeout."""
-        from gcs.estimator import EstimatorSettings
+        from gcs.estimator_settings import EstimatorSettings
 
         raw = {"timeout_s": self.timeouts.vehicle_lost_s, **self.estimator}
         return EstimatorSettings(**raw)

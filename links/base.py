@@ -22,9 +22,9 @@ import numpy as np
 __all__ = [
     "CommandError",
     "CommandTimeout",
+    "LandedState",
     "Link",
     "LinkCounters",
-    "LandedState",
     "LinkEvent",
     "VehicleHandle",
     "VehicleTelemetry",

@@ -57,19 +57,12 @@ class LinkRegistry:
 
 
 def default_registry() -> LinkRegistry:
-    """Every link this distribution ships, by scheme. Imports are local so that a missing
-    optional protocol never breaks another."""
+    """Every link this distribution ships, by scheme (imported here, not at module import, so
+    that building a registry is what loads the protocol stacks)."""
+    from links.crazyflie import register as register_crazyflie
+    from links.mavlink import register as register_mavlink
+
     reg = LinkRegistry()
-    try:
-        from links.mavlink import register as register_mavlink
-    except ImportError:  # pragma: no cover - the package is part of this distribution
-        pass
-    else:
-        register_mavlink(reg)
-    try:
-        from links.crazyflie import register as register_crazyflie
-    except ImportError:  # pragma: no cover
-        pass
-    else:
-        register_crazyflie(reg)
+    register_mavlink(reg)
+    register_crazyflie(reg)
     return reg

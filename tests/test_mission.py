@@ -39,6 +39,7 @@ EXPECTED = {
     "22_no_vehicles.yaml": ["vehicles", "at least one vehicle"],
     "23_gains_string.yaml": ["gains.k_a", "expected a number", "'fast'"],
     "24_duplicate_sysid.yaml": ["share system_id 1", "udpin://0.0.0.0:14540"],
+    "25_unknown_link_scheme.yaml": ["vehicles.0.link", "unknown link scheme upd://"],
 }
 
 
