@@ -8,7 +8,8 @@ allocation really changes); the planner is stepped on the positions of a simple 
 own commands. Two planners see the same positions in the same run:
 - "lap": ours (linear assignment with hysteresis; bounded neighbourhoods above 64 vehicles);
 - "ilp": the paper's step: Eq. (3) solved as an ILP by HiGHS, all pairs in the formation term.
-Reported: median and p90 step time in ms, and the ILP/LAP ratio of medians.
+Reported: median and p90 step time in ms, the median over the first 40 steps alone (steady
+flight, before any turn), and the ILP/LAP ratio of medians.
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=120)
     ap.add_argument("--ilp-max", type=int, default=200, help="largest N for the ILP baseline")
     args = ap.parse_args()
-    print(f"{'N':>5} {'lap median':>11} {'lap p90':>9} {'ilp median':>11} {'ratio':>7}")
+    print(f"{'N':>5} {'lap median':>11} {'lap p90':>9} {'steady':>9} {'ilp median':>11} "
+          f"{'ratio':>7}")
     for n in (int(s) for s in args.sizes.split(",")):
         start, goals = scenario(n)
         fast = Planner(PlannerConfig(gains=Gains()))
@@ -63,7 +65,8 @@ def main() -> None:
         t_fast = run(fast, start, goals, steps)
         med = statistics.median(t_fast) * 1e3
         p90 = float(np.percentile(t_fast, 90)) * 1e3
-        line = f"{n:5d} {med:9.3f}ms {p90:7.3f}ms"
+        steady = statistics.median(t_fast[:40]) * 1e3
+        line = f"{n:5d} {med:9.3f}ms {p90:7.3f}ms {steady:7.3f}ms"
         if n <= args.ilp_max:
             ilp = Planner(PlannerConfig(gains=Gains(), method="ilp", dense_limit=10**9))
             ilp_steps = steps if n <= 100 else max(10, steps // 6)
