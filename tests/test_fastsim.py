@@ -159,26 +159,12 @@ def test_report_on_a_bad_log(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "not a flight log" in capsys.readouterr().err
 
 
-FAULTS = {
-    "position_sigma_m": 0.01,
-    "dropout_probability": 0.1,
-    "outlier_probability": 0.01,
-    "outlier_magnitude_m": 0.5,
-    "latency_s": 0.06,
-    "rate_hz": 50,
-    "seed": 1,
-}
-
-
 def test_arrow_with_telemetry_faults_and_the_filter_stays_safe() -> None:
     """Issue 5: 1 cm noise, 10 % dropouts, 0.5 m outliers, 60 ms latency; the filter on."""
-    base = load_mission(ARROW).model_dump()
-    on = simulate(parse_mission({**base, "telemetry_faults": FAULTS})).summary
+    on = simulate(load_mission(ROOT / "missions" / "arrow_faults.yaml")).summary
     assert on["completed"]
     assert on["min_separation_m"] >= 0.2 and on["min_obstacle_distance_m"] >= 0.2
-    off = simulate(
-        parse_mission({**base, "telemetry_faults": FAULTS, "estimator": {"enabled": False}})
-    ).summary
+    off = simulate(load_mission(ROOT / "missions" / "arrow_faults_nofilter.yaml")).summary
     # Without the filter the planner steers on late, raw samples with outliers: it flies, but
-    # closer to the sphere (documented in docs/estimator.md).
+    # closer to the sphere (docs/estimator.md has both runs' figures).
     assert off["min_obstacle_distance_m"] < on["min_obstacle_distance_m"]

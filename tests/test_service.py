@@ -63,11 +63,21 @@ def test_vehicle_silenced_mid_flight_others_reform(tmp_path: Path) -> None:
             silenced.append("c")
             host.silence("c")
 
+    events: list[tuple[str, str | None, str]] = []
+
+    def on_event(event: str, vid: str | None, detail: str) -> None:
+        events.append((event, vid, detail))
+        if event == "vehicle_lost" and vid == "c":
+            # It comes back 1.5 s later: it is told to hold and land (rejoin is off).
+            asyncio.get_running_loop().call_later(1.5, host_box["host"].silence, "c", False)
+
     opts = ServiceOptions(summary_path=tmp_path / "s.json", on_status=on_status,
+                          on_event=on_event,
                           on_simhost=lambda h: host_box.setdefault("host", h))
     s = asyncio.run(asyncio.wait_for(run_service(mission, opts), 180))
     assert silenced == ["c"]
     assert s["vehicles_lost"] == ["c"]
+    assert ("vehicle_back", "c", "told to hold and land") in events
     assert s["completed"], s
     assert s["min_separation_m"] >= 0.2
     for vid in ("a", "b", "d"):
