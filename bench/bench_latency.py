@@ -1,6 +1,6 @@
 """Telemetry in -> set point out, through the real MAVLink link and simulated PX4 vehicles.
 
-    .venv/bin/python bench/bench_latency.py [--sizes 7,50] [--seconds 15]
+    .venv/bin/python bench/bench_latency.py [--sizes 7,50] [--seconds 15] [--sim-process]
 
 For every set point the supervisor sends, two intervals from the arrival (link receive time) of
 the newest telemetry sample it was computed from:
@@ -8,17 +8,27 @@ the newest telemetry sample it was computed from:
   20 Hz up to 50 ms, by design);
 - "total": until the set point was handed to the link's socket.
 "excess" = total - wait is the service's own latency (estimator, planner, encoding, send), which
-the target bounds: p99 within 5 ms beyond the wait. One process runs the simulated vehicles, the
-links and the planner, so the figures include their competition for the same core.
+the target bounds: p99 within 5 ms beyond the wait. By default one process runs the simulated
+vehicles, the links and the planner, so the figures include their competition for the same
+core; with ``--sim-process`` the vehicles run in a ``gcs sim`` process of their own, as real
+vehicles would be elsewhere.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+import yaml
 
 from gcs.clock import LoopClock
 from gcs.mission import parse_mission
@@ -82,11 +92,41 @@ class TickClock(LoopClock):
         self.tick[0] = time.monotonic()
 
 
-def mission(n: int, seconds: float) -> dict:
+def _free_udp_range(count: int) -> int:
+    """First of ``count`` consecutive free UDP ports on 127.0.0.1."""
+    for _ in range(100):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count > 65535:
+            continue
+        socks = []
+        try:
+            for port in range(base, base + count):
+                k = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(k)
+                k.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for k in socks:
+                k.close()
+    raise RuntimeError("no free UDP port range")
+
+
+def mission(n: int, seconds: float, base_port: int | None = None) -> dict:
     side = max(6.0, 0.8 * np.ceil(np.sqrt(n)) + 4.0)
+    vehicles: dict | list = {"count": n, "origin": [1.0, 1.0], "spacing": 0.7}
+    if base_port is not None:  # real MAVLink URIs: the vehicles are in another process
+        cols = int(np.ceil(np.sqrt(n)))
+        vehicles = [{"id": f"uav{k + 1}", "link": f"udpin://127.0.0.1:{base_port + k}",
+                     "system_id": k + 1,
+                     "start": [1.0 + 0.7 * (k % cols), 1.0 + 0.7 * (k // cols), 0.0]}
+                    for k in range(n)]
     return {
         "name": f"latency{n}",
-        "vehicles": {"count": n, "origin": [1.0, 1.0], "spacing": 0.7},
+        "vehicles": vehicles,
         "arena": {"size": [side * 2, side * 2, 3.0], "wall_influence": 0.4},
         "formation": {"shape": "arrow" if n <= 50 else "grid", "spacing": 0.6, "altitude": 1.0},
         "goals": {"points": [[side * 1.5, side, 1.0], [side * 0.5, side, 1.0]],
@@ -96,10 +136,37 @@ def mission(n: int, seconds: float) -> dict:
     }
 
 
-async def measure(n: int, seconds: float) -> np.ndarray:
-    m = parse_mission(mission(n, seconds))
+@contextlib.contextmanager
+def sim_process(spec: dict, base_port: int):
+    """A `gcs sim` process serving the mission's vehicles on PX4's port plan from base_port."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.yaml"
+        path.write_text(yaml.safe_dump(spec))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs.cli", "sim", "--mission", str(path), "--gcs-port",
+             str(base_port), "--local-port", "0"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            yield proc
+        finally:
+            proc.terminate()
+            proc.wait(20)
+
+
+async def measure(n: int, seconds: float, separate: bool) -> np.ndarray:
+    base = _free_udp_range(n) if separate else None
+    spec = mission(n, seconds, base)
+    m = parse_mission(spec)
     records: list[tuple[float, ...]] = []
     tick = [0.0]
+    with contextlib.ExitStack() as stack:
+        if separate:
+            stack.enter_context(sim_process(spec, base))
+        return await _fly(m, seconds, records, tick)
+
+
+async def _fly(m, seconds: float, records: list, tick: list) -> np.ndarray:
     async with open_links(m) as (handles, _):
         timed = {k: Timed(h, tick, records) for k, h in handles.items()}
         sup = Supervisor(m, timed, TickClock(tick))
@@ -117,11 +184,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="7,50")
     ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument("--sim-process", action="store_true",
+                    help="simulated vehicles in a `gcs sim` process of their own")
     args = ap.parse_args()
     print(f"{'N':>4} {'set points':>10} {'wait p50':>9} {'total p50':>10} {'total p99':>10} "
           f"{'excess p50':>11} {'excess p99':>11}")
     for n in (int(s) for s in args.sizes.split(",")):
-        r = asyncio.run(measure(n, args.seconds))
+        r = asyncio.run(measure(n, args.seconds, args.sim_process))
         wait = (r[:, 1] - r[:, 0]) * 1e3
         total = (r[:, 2] - r[:, 0]) * 1e3
         excess = total - wait
