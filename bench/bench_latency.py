@@ -116,7 +116,7 @@ def _free_udp_range(count: int) -> int:
 
 
 def mission(n: int, seconds: float, base_port: int | None = None) -> dict:
-    side = max(6.0, 0.8 * np.ceil(np.sqrt(n)) + 4.0)
+    side = float(max(6.0, 0.8 * np.ceil(np.sqrt(n)) + 4.0))
     vehicles: dict | list = {"count": n, "origin": [1.0, 1.0], "spacing": 0.7}
     if base_port is not None:  # real MAVLink URIs: the vehicles are in another process
         cols = int(np.ceil(np.sqrt(n)))
