@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_planner.py            # N = 7 ... 1000, ILP up to N = 200
     .venv/bin/python bench/bench_planner.py --ilp-max 500 --steps 200
+    .venv/bin/python bench/bench_planner.py --sizes 500,1000 --offloop   # gcs start above N=200
 
 For each N, a swarm flies an arrow towards a goal that jumps 90 degrees every 40 steps (so the
 allocation really changes); the planner is stepped on the positions of a simple integrator of its
@@ -9,7 +10,10 @@ own commands. Two planners see the same positions in the same run:
 - "lap": ours (linear assignment with hysteresis; bounded neighbourhoods above 64 vehicles);
 - "ilp": the paper's step: Eq. (3) solved as an ILP by HiGHS, all pairs in the formation term.
 Reported: median and p90 step time in ms, the median over the first 40 steps alone (steady
-flight, before any turn), and the ILP/LAP ratio of medians.
+flight, before any turn), and the ILP/LAP ratio of medians. With ``--offloop`` the allocation
+runs in a worker thread as ``gcs start`` does above ``control.offloop_allocation_above``
+vehicles (the loop steps every 20 ms and adopts each allocation when it lands); reported then:
+the loop's step times and the allocation latency (solve started -> adopted), median and max.
 """
 
 from __future__ import annotations
@@ -49,12 +53,52 @@ def run(planner: Planner, start: np.ndarray, goals: list[np.ndarray], steps: int
     return times
 
 
+def run_offloop(planner: Planner, start: np.ndarray, goals: list[np.ndarray], steps: int,
+                dt: float = 0.02) -> tuple[list[float], list[float]]:
+    """A 50 Hz loop whose allocation is solved in a worker thread (scipy releases the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    q = start.copy()
+    times, latencies = [], []
+    job, submitted = None, 0.0
+    with ThreadPoolExecutor(1) as pool:
+        for k in range(steps):
+            goal = goals[(k // 100) % len(goals)]
+            tick = time.perf_counter()
+            t0 = time.perf_counter()
+            if job is not None and job.done():
+                planner.adopt(*job.result())
+                latencies.append(time.perf_counter() - submitted)
+                job = None
+            if job is None:
+                job, submitted = pool.submit(planner.allocate, q.copy(), goal, None), t0
+            plan = planner.step(q, goal, allocate=False)
+            times.append(time.perf_counter() - t0)
+            q = q + dt * plan.velocity
+            time.sleep(max(0.0, dt - (time.perf_counter() - tick)))
+    return times, latencies
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="7,20,50,100,200,500,1000")
     ap.add_argument("--steps", type=int, default=120)
     ap.add_argument("--ilp-max", type=int, default=200, help="largest N for the ILP baseline")
+    ap.add_argument("--offloop", action="store_true",
+                    help="allocation in a worker thread, as gcs start above N = 200")
     args = ap.parse_args()
+    if args.offloop:
+        print(f"{'N':>5} {'step median':>12} {'step p90':>9} {'step max':>9} "
+              f"{'alloc latency median':>21} {'max':>8}")
+        for n in (int(s) for s in args.sizes.split(",")):
+            start, goals = scenario(n)
+            planner = Planner(PlannerConfig(gains=Gains()))
+            run(planner, start, goals, 2)
+            t, lat = run_offloop(planner, start, goals, max(args.steps, 300))
+            print(f"{n:5d} {statistics.median(t) * 1e3:10.2f}ms "
+                  f"{np.percentile(t, 90) * 1e3:7.2f}ms {max(t) * 1e3:7.2f}ms "
+                  f"{statistics.median(lat) * 1e3:19.0f}ms {max(lat) * 1e3:6.0f}ms", flush=True)
+        return
     print(f"{'N':>5} {'lap median':>11} {'lap p90':>9} {'steady':>9} {'ilp median':>11} "
           f"{'ratio':>7}")
     for n in (int(s) for s in args.sizes.split(",")):

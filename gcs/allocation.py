@@ -127,8 +127,15 @@ class Allocator:
         return self._prev
 
     def step(self, cost: np.ndarray) -> AllocationResult:
-        """Allocate for this step's cost matrix ((N, N) m^2)."""
-        prev = self._prev
+        """Allocate for this step's cost matrix ((N, N) m^2) and keep the result."""
+        res = self.propose(cost)
+        self.commit(res.assign)
+        return res
+
+    def propose(self, cost: np.ndarray, prev: np.ndarray | None = None) -> AllocationResult:
+        """The allocation :meth:`step` would choose, without keeping it. ``prev`` defaults to
+        the allocation in use; safe to call from a worker thread (it only reads)."""
+        prev = self._prev if prev is None else prev
         best = solve(cost, self.method)
         best_cost = assignment_cost(cost, best)
         if self.frozen and prev is not None and len(prev) == len(cost):
@@ -137,8 +144,10 @@ class Allocator:
             prev_cost = assignment_cost(cost, prev)
             if prev_cost <= best_cost + self.margin_m2 + self.rel_margin * best_cost:
                 return AllocationResult(prev, prev_cost, best_cost, changed=False)
-            changed = bool(np.any(prev != best))
-        else:
-            changed = prev is not None
-        self._prev = best
-        return AllocationResult(best, best_cost, best_cost, changed=changed)
+            return AllocationResult(best, best_cost, best_cost,
+                                    changed=bool(np.any(prev != best)))
+        return AllocationResult(best, best_cost, best_cost, changed=prev is not None)
+
+    def commit(self, assign: np.ndarray) -> None:
+        """Make ``assign`` the allocation in use."""
+        self._prev = np.asarray(assign, dtype=np.intp)

@@ -201,6 +201,10 @@ class ControlSpec(_Model):
     hysteresis_m2: NonNeg = 1e-3
     dense_limit: int = Field(default=64, ge=2)
     slot_neighbours: int = Field(default=8, ge=2)
+    # Above this many vehicles, gcs start solves Eq. (3) in a worker thread off the control
+    # loop (the loop keeps the last allocation until the new one lands): an exact assignment
+    # of ~1000 vehicles far from their slots takes longer than a 50 Hz step.
+    offloop_allocation_above: int = Field(default=200, ge=1)
 
 
 class TimeoutsSpec(_Model):

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gcs.allocation import Allocator, Method, cost_matrix
+from gcs.allocation import AllocationResult, Allocator, Method, cost_matrix
 from gcs.controller import Gains, formation_angle, velocity_command
 from gcs.obstacles import Obstacle, Room
 from gcs.shapes import rotation_z, shape_template
@@ -65,10 +65,35 @@ class Planner:
         self._alpha = 0.0
         self._ids: tuple[str, ...] | None = None
         self._template_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._adopted = False  # an allocation solved off the loop was adopted since last step
 
     def reset(self) -> None:
         self.allocator.reset()
         self._ids = None
+
+    def allocate(self, positions: np.ndarray, goal: np.ndarray, ids: Sequence[str] | None
+                 ) -> tuple[tuple[str, ...], AllocationResult]:
+        """Eq. (3) for these positions, without changing the planner: for solving the
+        allocation off the control loop (large N), in a worker thread. Give the result to
+        :meth:`adopt`. Only reads the planner's state (the template cache may gain an entry)."""
+        q = np.asarray(positions, dtype=float).reshape(-1, 3)
+        b = q.mean(axis=0)
+        alpha = formation_angle(b, np.asarray(goal, dtype=float), self._alpha)
+        slots = self._template(len(q))[0] @ rotation_z(alpha).T
+        key = _key(ids, len(q))
+        prev = self.allocator.previous if key == self._ids else None
+        return key, self.allocator.propose(cost_matrix(q, slots, b),
+                                           prev if prev is not None else np.empty(0))
+
+    def adopt(self, ids: tuple[str, ...], result: AllocationResult) -> bool:
+        """Use an allocation from :meth:`allocate` from the next step on, if it is still for the
+        same vehicles (else it is stale and dropped). Returns whether it was adopted."""
+        if ids != self._ids or len(result.assign) != len(ids):
+            return False
+        if result.changed:
+            self.allocator.commit(result.assign)
+            self._adopted = True
+        return True
 
     def _template(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Template slots (n, 3) and their neighbour pairs (P, 2) in slot indices."""
@@ -108,17 +133,20 @@ class Planner:
         goal: np.ndarray,
         ids: Sequence[str] | None = None,
         extra_obstacles: Sequence[Obstacle] = (),
+        allocate: bool = True,
     ) -> PlanStep:
         """Algorithm 1 for the vehicles at ``positions`` ((N, 3) m, ENU) and ``goal`` ((3,) m).
 
         ``ids`` names the vehicles; when the set or order changes between steps (N(t) changes,
         Section V), the allocation restarts from a fresh optimum. ``extra_obstacles`` are
-        avoided this step only (e.g. where lost vehicles were last seen).
+        avoided this step only (e.g. where lost vehicles were last seen). With ``allocate``
+        False the allocation in use is kept (it is being solved elsewhere: :meth:`allocate` and
+        :meth:`adopt`), unless there is none for these vehicles yet.
         """
         q = np.asarray(positions, dtype=float).reshape(-1, 3)
         goal = np.asarray(goal, dtype=float)
         n = len(q)
-        key = tuple(ids) if ids is not None else tuple(str(i) for i in range(n))
+        key = _key(ids, n)
         if key != self._ids:
             self.allocator.reset()
             self._ids = key
@@ -130,9 +158,15 @@ class Planner:
         self._alpha = formation_angle(b, goal, self._alpha)
         template, slot_pairs = self._template(n)
         slots = template @ rotation_z(self._alpha).T
-        alloc = self.allocator.step(cost_matrix(q, slots, b))
-        assigned = slots[alloc.assign]
-        pairs = self._vehicle_pairs(q, alloc.assign, slot_pairs)
+        prev = self.allocator.previous
+        if not allocate and prev is not None and len(prev) == n:
+            assign, reallocated = prev, self._adopted
+            self._adopted = False
+        else:
+            alloc = self.allocator.step(cost_matrix(q, slots, b))
+            assign, reallocated = alloc.assign, alloc.changed
+        assigned = slots[assign]
+        pairs = self._vehicle_pairs(q, assign, slot_pairs)
         cfg = self.config
         obstacles = cfg.obstacles + tuple(extra_obstacles) if extra_obstacles else cfg.obstacles
         u, d_obs, d_room = velocity_command(q, assigned, pairs, goal, obstacles, cfg.room,
@@ -143,4 +177,9 @@ class Planner:
                 d_obs = np.minimum(d_obs, obs.distance_normal(q)[0])
         target = assigned + b
         err = float(np.linalg.norm(q - target, axis=1).mean())
-        return PlanStep(u, target, alloc.assign, self._alpha, alloc.changed, err, d_obs, d_room)
+        return PlanStep(u, target, assign, self._alpha, reallocated, err, d_obs, d_room)
+
+
+def _key(ids: Sequence[str] | None, n: int) -> tuple[str, ...]:
+    """The vehicles' identity for the allocation's memory (indices when unnamed)."""
+    return tuple(ids) if ids is not None else tuple(str(i) for i in range(n))

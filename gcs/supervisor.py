@@ -120,6 +120,7 @@ class Supervisor:
         self._seen: dict[str, float] = {}
         self._t0: float | None = None
         self._tasks: set[asyncio.Future[None]] = set()
+        self._alloc_job: asyncio.Future[Any] | None = None
 
     # ----- inputs from outside (bus, CLI) ---------------------------------------------------
     def request_goal(self, goal: np.ndarray) -> None:
@@ -258,6 +259,24 @@ class Supervisor:
                     self._event("vehicle_back", "told to hold and land", vid)
                     self._background(self._hold_and_land(h))
 
+    def _plan(self, q: np.ndarray, goal: np.ndarray, ids: list[str]) -> Any:
+        """One planner step; for large swarms the allocation is solved in a worker thread
+        (scipy's assignment releases the GIL) and adopted when it lands."""
+        obstacles = self._lost_obstacles()
+        if len(ids) <= self.mission.control.offloop_allocation_above:
+            return self.planner.step(q, goal, ids, obstacles)
+        job = self._alloc_job
+        if job is not None and job.done():
+            self._alloc_job = None
+            try:
+                self.planner.adopt(*job.result())
+            except Exception as exc:  # a solver failure must not stop the flight
+                log.warning("allocation failed: %s", exc)
+        if self._alloc_job is None:
+            self._alloc_job = asyncio.get_running_loop().run_in_executor(
+                None, self.planner.allocate, q.copy(), np.array(goal, dtype=float), tuple(ids))
+        return self.planner.step(q, goal, ids, obstacles, allocate=False)
+
     def _lost_obstacles(self) -> tuple[Sphere, ...]:
         """Where each lost vehicle was last seen, as a sphere the others keep away from."""
         out = []
@@ -315,7 +334,7 @@ class Supervisor:
             if len(ids) == 0:
                 continue
             goal = self.tracker.current_goal
-            plan = self.planner.step(q, goal, ids, self._lost_obstacles())
+            plan = self._plan(q, goal, ids)
             for vid, u in zip(ids, plan.velocity, strict=True):
                 self.handles[vid].set_velocity(u)
             sep = self.tracker.observe(self._t(), ids, q, plan.obstacle_distance,

@@ -99,3 +99,33 @@ def test_bad_input() -> None:
         solve(np.zeros((2, 3)))
     with pytest.raises(ValueError):
         Allocator("greedy")  # type: ignore[arg-type]
+
+
+def test_offloop_allocation_matches_synchronous_and_drops_stale_results() -> None:
+    """gcs start's large-swarm path: Planner.allocate (in a worker) + adopt gives the same
+    allocation as a synchronous step; a result for another set of vehicles is dropped."""
+    from gcs.planner import Planner, PlannerConfig
+
+    rng = np.random.default_rng(4)
+    n = 30
+    q = formation("arrow", n, 0.0, 0.6) + rng.normal(0, 0.05, (n, 3))
+    ids = [f"v{i}" for i in range(n)]
+    goal_ahead, goal_behind = np.array([10.0, 0, 0]), np.array([-10.0, 0, 0])
+    sync, offloop = Planner(PlannerConfig()), Planner(PlannerConfig())
+    sync.step(q, goal_ahead, ids)
+    offloop.step(q, goal_ahead, ids, allocate=False)  # no allocation yet: solved in the step
+    assert np.array_equal(sync.allocator.previous, offloop.allocator.previous)
+    # The goal jumps behind: the synchronous planner reallocates at once ...
+    s = sync.step(q, goal_behind, ids)
+    assert s.reallocated
+    # ... the off-loop one keeps its allocation until the worker's result is adopted.
+    before = offloop.allocator.previous.copy()
+    kept = offloop.step(q, goal_behind, ids, allocate=False)
+    assert np.array_equal(kept.assign, before) and not kept.reallocated
+    key, result = offloop.allocate(q, goal_behind, ids)
+    assert offloop.adopt(key, result)
+    after = offloop.step(q, goal_behind, ids, allocate=False)
+    assert after.reallocated and np.array_equal(after.assign, s.assign)
+    # A result computed for other vehicles (one was lost meanwhile) is stale: dropped.
+    key, result = offloop.allocate(q[:-1], goal_ahead, ids[:-1])
+    assert not offloop.adopt(key, result)

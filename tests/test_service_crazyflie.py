@@ -25,8 +25,10 @@ def _short(links: list[str]) -> dict:
 
 
 def test_mixed_mavlink_and_crazyflie_fly_one_formation(tmp_path: Path) -> None:
-    mission = parse_mission(_short(["sim://px4", "sim://crazyflie", "sim://px4",
-                                    "sim://crazyflie"]))
+    spec = _short(["sim://px4", "sim://crazyflie", "sim://px4", "sim://crazyflie"])
+    # Also exercises the large-swarm path: the allocation solved off the control loop.
+    spec["control"]["offloop_allocation_above"] = 1
+    mission = parse_mission(spec)
     kinds: dict = {}
 
     def on_status(st) -> None:
