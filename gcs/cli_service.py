@@ -27,7 +27,7 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--prefix", help="bus key prefix (default swarm/<mission name>)")
 
 
-def _bus_options(args: argparse.Namespace) -> Any:
+def _bus_options(args: argparse.Namespace, wait_s: float = 30.0) -> Any:
     """Session options from the CLI. A process that only connects (no listen endpoint, no
     config file) is a zenoh *client* of the one it connects to: a peer without a listening
     endpoint cannot be reached by other peers, and peers do not forward between peers, while a
@@ -36,10 +36,12 @@ def _bus_options(args: argparse.Namespace) -> Any:
 
     connect, listen = endpoints_arg(args.connect), endpoints_arg(args.listen)
     client = bool(connect and not listen and not args.zenoh_config)
-    # A client waits up to 30 s for the process it connects to (started in any order).
+    # A client waits for the process it connects to (components may start in any order; the
+    # one-shot tools wait less).
     return SessionOptions(config_file=Path(args.zenoh_config) if args.zenoh_config else None,
                           connect=connect, listen=listen, mode="client" if client else None,
-                          overrides=(("connect/timeout_ms", "30000"),) if client else ())
+                          overrides=(("connect/timeout_ms", str(int(wait_s * 1000))),)
+                          if client else ())
 
 
 def _quiet_logging(verbose: bool) -> None:
@@ -259,7 +261,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     from gcs.bus.watch import watch
 
     keys = _client_keys(args)
-    _run_client(lambda: watch(_bus_options(args), keys, duration_s=args.duration,
+    _run_client(lambda: watch(_bus_options(args, 5.0), keys, duration_s=args.duration,
                               plain=True if args.plain else None))
     return 0
 
@@ -272,9 +274,12 @@ def _cmd_goal(args: argparse.Namespace) -> int:
 
     keys = _client_keys(args)
     try:
-        goal = _run_client(lambda: send_goal(_bus_options(args), keys, args.x, args.y, args.z))
+        goal = _run_client(lambda: send_goal(_bus_options(args, 5.0), keys, args.x, args.y,
+                                             args.z))
     except pydantic.ValidationError:
         raise UserError(f"goal ({args.x}, {args.y}, {args.z}) is not a valid position") from None
+    if goal is None:
+        return 130
     print(f"goal {list(goal.position)} sent on {keys.goal}")
     return 0
 
@@ -283,7 +288,8 @@ def _cmd_land(args: argparse.Namespace) -> int:
     from gcs.bus.clients import request_land
 
     keys = _client_keys(args)
-    _run_client(lambda: request_land(_bus_options(args), keys))
+    if _run_client(lambda: request_land(_bus_options(args, 5.0), keys)) is None:
+        return 130
     print(f"land request sent on {keys.land}")
     return 0
 
@@ -292,7 +298,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
     from gcs.bus.clients import query_status
 
     keys = _client_keys(args)
-    status = _run_client(lambda: query_status(_bus_options(args), keys))
+    status = _run_client(lambda: query_status(_bus_options(args, 5.0), keys))
+    if status is None:
+        return 130
     print(status.model_dump_json(indent=2))
     return 0
 
