@@ -138,3 +138,36 @@ def test_cancel_lands_everyone() -> None:
     for vid, h in sup.handles.items():
         tel = h.telemetry()
         assert tel is not None and tel.position[2] < 0.1, vid
+
+
+def test_vehicle_that_comes_back_rejoins_when_the_mission_says_so(tmp_path: Path) -> None:
+    from gcs.mission import parse_mission
+
+    spec = load_mission(SHORT).model_dump()
+    spec["timeouts"]["rejoin"] = True
+    mission = parse_mission(spec)
+    box: dict = {}
+    events: list[tuple[str, str | None, str]] = []
+    allocations: list[list[str]] = []
+
+    def on_status(st) -> None:
+        host = box.get("host")
+        if st.allocation:
+            allocations.append(sorted(st.allocation))
+        if st.phase == Phase.GOALS and host is not None and "silenced" not in box and (
+                st.formation_error is not None):
+            box["silenced"] = True
+            host.silence("c")
+
+    def on_event(event: str, vid: str | None, detail: str) -> None:
+        events.append((event, vid, detail))
+        if event == "vehicle_lost" and vid == "c":
+            asyncio.get_running_loop().call_later(1.5, box["host"].silence, "c", False)
+
+    s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions(
+        on_status=on_status, on_event=on_event,
+        on_simhost=lambda h: box.setdefault("host", h))), 180))
+    assert ("vehicle_back", "c", "rejoins the formation") in events
+    lost_at = next(i for i, a in enumerate(allocations) if a == ["a", "b", "d"])
+    assert ["a", "b", "c", "d"] in allocations[lost_at:]  # back in the formation
+    assert s["completed"], s
