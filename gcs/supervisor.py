@@ -70,7 +70,8 @@ class Status:
     active: list[str] = field(default_factory=list)
     lost: list[str] = field(default_factory=list)
     formation_error: float | None = None
-    min_separation: float | None = None
+    min_separation: float | None = None  # now, m
+    lowest_separation: float | None = None  # over the run so far, m
     allocation: dict[str, int] = field(default_factory=dict)
     message: str = ""
 
@@ -81,6 +82,7 @@ class Status:
             "connected": list(self.connected),
             "active": list(self.active), "lost": list(self.lost),
             "formation_error": self.formation_error, "min_separation": self.min_separation,
+            "lowest_separation": self.lowest_separation,
             "allocation": dict(self.allocation), "message": self.message,
         }
 
@@ -354,6 +356,7 @@ class Supervisor:
             self._publish(goal_index=self.tracker.goal_index,
                           goal=None if goal is None else [float(x) for x in goal],
                           formation_error=plan.formation_error, min_separation=sep,
+                          lowest_separation=self.tracker.min_separation,
                           allocation={v: int(a) for v, a in zip(ids, plan.assign, strict=True)})
 
     async def land_all(self) -> None:

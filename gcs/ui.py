@@ -59,6 +59,14 @@ def print_summary(summary: dict[str, Any]) -> None:
     table.add_column("figure", style="bold")
     table.add_column("value")
     for k, v in summary.items():
+        if k == "vehicles_final" and isinstance(v, dict):
+            down = [vid for vid, f in v.items()
+                    if f.get("armed") is False and f.get("landed") == "on_ground"]
+            others = [f"{vid} ({f.get('landed')}, armed={f.get('armed')})"
+                      for vid, f in v.items() if vid not in down]
+            text = f"{len(down)}/{len(v)} landed and disarmed"
+            table.add_row(k, text + ("; " + ", ".join(others) if others else ""))
+            continue
         table.add_row(k, "" if v is None else str(v))
     Console(stderr=True).print(table)
 
@@ -101,7 +109,7 @@ class LiveStatus:
         table.add_row("formation error", "-" if st.formation_error is None
                       else f"{st.formation_error:.3f} m")
         table.add_row("min separation", "-" if st.min_separation is None
-                      else f"{st.min_separation:.3f} m")
+                      else f"{st.min_separation:.3f} m now, {st.lowest_separation:.3f} m lowest")
         table.add_row("status", st.message)
         for e in self._events[-4:]:
             table.add_row("", f"[dim]{e}[/dim]")
