@@ -19,10 +19,18 @@ SHORT = ROOT / "missions" / "short.yaml"
 
 
 def test_gcs_start_sim_short_mission(tmp_path: Path) -> None:
-    """Issue 3: 4 vehicles, an obstacle, two goals; landed, disarmed, summary and .tlog."""
+    """Issue 3: 4 vehicles, an obstacle, two goals; landed, disarmed, summary and .tlog. The
+    mission names hardware (PX4 SITL-style udpin ports); --sim flies it on simulated vehicles."""
+    import yaml
+
+    spec = yaml.safe_load(SHORT.read_text())
+    for k, v in enumerate(spec["vehicles"]):
+        v["link"], v["system_id"] = f"udpin://0.0.0.0:{14540 + k}", k + 1
+    hardware = tmp_path / "hardware.yaml"
+    hardware.write_text(yaml.safe_dump(spec))
     summary, tlog, log = tmp_path / "s.json", tmp_path / "run.tlog", tmp_path / "run.jsonl"
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "start", "--mission", str(SHORT), "--sim", "-q",
+        [sys.executable, "-m", "gcs.cli", "start", "--mission", str(hardware), "--sim", "-q",
          "--summary", str(summary), "--tlog", str(tlog), "--log", str(log)],
         capture_output=True, text=True, timeout=240, cwd=ROOT,
     )
