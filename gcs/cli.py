@@ -24,7 +24,10 @@ def _cmd_formation(args: argparse.Namespace) -> int:
 
     from gcs.shapes import formation
 
-    slots = formation(args.shape, args.n, math.radians(args.alpha), args.spacing)
+    try:
+        slots = formation(args.shape, args.n, math.radians(args.alpha), args.spacing)
+    except ValueError as exc:  # shape, N or d the parser cannot check
+        raise UserError(str(exc)) from None
     if args.plot:
         from gcs.report import plot_formation
 
@@ -131,9 +134,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except UserError as exc:
-        print(f"gcs: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:  # bad option values the parser cannot check (shape, N, d)
         print(f"gcs: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

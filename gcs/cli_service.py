@@ -66,8 +66,9 @@ async def _until_signal(main: Callable[[], Any]) -> Any:
 
 
 def _cmd_start(args: argparse.Namespace) -> int:
+    from gcs.bus.session import BusConfigError
     from gcs.cli import UserError, _load
-    from gcs.service import ServiceOptions, run_service
+    from gcs.service import LinkConfigError, ServiceOptions, run_service
     from gcs.ui import LiveStatus, print_summary
 
     _quiet_logging(args.verbose)
@@ -86,7 +87,7 @@ def _cmd_start(args: argparse.Namespace) -> int:
         except asyncio.CancelledError:
             print("gcs: interrupted; every vehicle was told to land", file=sys.stderr)
             return 130
-        except OSError as exc:
+        except (OSError, LinkConfigError, BusConfigError) as exc:
             raise UserError(f"cannot open a link or the bus: {exc}") from None
     if not args.quiet:
         print_summary(summary)
@@ -117,17 +118,17 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.mission:
         from dataclasses import replace
 
-        from gcs.fastsim import start_positions
-
         mission = _load(args.mission)
         sysids = [v.system_id for v in mission.vehicle_list()]
         first = min(s for s in sysids if s is not None) if any(sysids) else 1
         opts = replace(opts, vehicles=len(sysids), first_system_id=first,
-                       positions=tuple(tuple(map(float, p)) for p in start_positions(mission)))
+                       positions=tuple(tuple(map(float, p)) for p in mission.start_positions()))
     try:
         return asyncio.run(run_sim(opts))
     except OSError as exc:
         raise UserError(f"cannot open the simulated vehicles' UDP ports: {exc}") from None
+    except ValueError as exc:  # raised by the simulator's constructor: its options
+        raise UserError(str(exc)) from None
 
 
 def _register_sim(sub: argparse._SubParsersAction, name: str) -> None:
@@ -211,11 +212,14 @@ def _cmd_link(args: argparse.Namespace) -> int:
         finally:
             session.close()
 
+    from gcs.bus.session import BusConfigError
+    from gcs.service import LinkConfigError
+
     try:
         asyncio.run(_until_signal(serve))
     except asyncio.CancelledError:
         return 0
-    except OSError as exc:
+    except (OSError, LinkConfigError, BusConfigError) as exc:
         raise UserError(f"cannot open a link or the bus: {exc}") from None
     return 0
 

@@ -237,8 +237,7 @@ def room_forces(
     d, normals = room.faces(positions)
     d0 = room.influence if room.influence is not None else gains.d0
     mag = _repulsion(d, d0, gains.k_r, gains.min_distance)  # (N, 6)
-    # Reported distance: walls and ceiling; the floor is where vehicles take off and land.
-    return mag @ normals, np.delete(d, 2, axis=1).min(axis=1)
+    return mag @ normals, np.delete(d, 2, axis=1).min(axis=1)  # as metrics.wall_distance
 
 
 def saturate(u: np.ndarray, v_max: float) -> np.ndarray:

@@ -27,15 +27,15 @@ import numpy as np
 
 from gcs.controller import saturate
 from gcs.estimator import SwarmEstimator
-from gcs.metrics import min_separation_series
+from gcs.metrics import min_separation_series, obstacle_distance, wall_distance
 from gcs.mission import Mission
 from gcs.planner import Planner
-from gcs.steplog import StepLogWriter
+from gcs.steplog import StepLogWriter, mission_header
 from gcs.telemetry_faults import FaultInjector
 from gcs.tracker import MissionTracker
 from gcs.vehicle_model import VehicleModel
 
-__all__ = ["SimOptions", "SimResult", "log_header", "simulate"]
+__all__ = ["SimOptions", "SimResult", "simulate"]
 
 ProgressFn = Callable[[dict[str, Any]], None]
 
@@ -61,33 +61,6 @@ class SimResult:
     summary: dict[str, Any]
     positions: np.ndarray  # final true positions of the remaining vehicles
     ids: list[str]
-
-
-def log_header(mission: Mission) -> dict[str, Any]:
-    room = mission.arena
-    return {
-        "mission": mission.name,
-        "vehicle_ids": [v.id for v in mission.vehicle_list()],
-        "arena": {"lo": list(room.lo), "hi": list(room.hi)},
-        "obstacles": [o.model_dump() for o in mission.obstacles],
-        "goals": [list(map(float, g)) for g in mission.flight_goals()],
-        "formation": mission.formation.model_dump(),
-    }
-
-
-def start_positions(mission: Mission) -> np.ndarray:
-    """Start positions (N, 3) m, ENU: each vehicle's ``start``, or a grid in the arena's corner."""
-    vehicles = mission.vehicle_list()
-    lo = mission.arena.lo
-    cols = math.ceil(math.sqrt(len(vehicles)))
-    out = []
-    for k, v in enumerate(vehicles):
-        if v.start is not None:
-            out.append(v.start)
-        else:
-            r, c = divmod(k, cols)
-            out.append((lo[0] + 0.5 + 0.5 * c, lo[1] + 0.5 + 0.5 * r, lo[2]))
-    return np.asarray(out, dtype=float)
 
 
 class _Perception:
@@ -141,14 +114,14 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
     dt = 1.0 / (rate * substeps)
     model = VehicleModel(dt, floor_z=float(mission.arena.lo[2]))
     ids = [v.id for v in mission.vehicle_list()]
-    state = model.initial(start_positions(mission))
+    state = model.initial(mission.start_positions())
     goals = mission.flight_goals()
     tracker = MissionTracker(goals=list(goals), tolerance=mission.goals.tolerance,
                              vehicles=len(ids))
     floor = float(mission.arena.lo[2])
     altitude = floor + mission.formation.altitude
     obstacles, room = cfg.obstacles, cfg.room
-    writer = StepLogWriter(opts.log_path, log_header(mission)) if opts.log_path else None
+    writer = StepLogWriter(opts.log_path, mission_header(mission)) if opts.log_path else None
     perception = _Perception(mission)
     removals = sorted(opts.removals.items())
     goal_changes = sorted(opts.goal_changes.items())
@@ -163,13 +136,7 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
     step_count = 0
 
     def distances(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d_obs = np.full(len(q), np.inf)
-        for obs in obstacles:
-            d_obs = np.minimum(d_obs, obs.distance_normal(q)[0])
-        # Walls and ceiling; the floor is where vehicles take off and land.
-        d_wall = (np.delete(room.faces(q)[0], 2, axis=1).min(axis=1) if room is not None
-                  else np.full(len(q), np.inf))
-        return d_obs, d_wall
+        return obstacle_distance(q, obstacles), wall_distance(q, room)
 
     try:
         while phase != "done":

@@ -2,26 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import pdist
 
-__all__ = ["min_separation", "min_separation_series"]
+from gcs.obstacles import Obstacle, Room
 
-_DENSE = 300
+__all__ = ["min_separation", "min_separation_series", "obstacle_distance", "wall_distance"]
+
+_DENSE = 64  # up to this many vehicles all pairs are compared at once; above, a k-d tree
 
 
 def min_separation(positions: np.ndarray) -> float:
     """Smallest distance between two vehicles (m), inf for fewer than two. (N, 3) m, ENU."""
-    q = np.asarray(positions, dtype=float)
-    if len(q) < 2:
-        return float("inf")
-    if len(q) <= 64:
-        return min_separation_series(q[None])
-    if len(q) <= _DENSE:
-        return float(pdist(q).min())
-    d, _ = cKDTree(q).query(q, k=2)
-    return float(d[:, 1].min())
+    return min_separation_series(np.asarray(positions, dtype=float)[None])
 
 
 def min_separation_series(positions: np.ndarray) -> float:
@@ -30,9 +25,25 @@ def min_separation_series(positions: np.ndarray) -> float:
     n = q.shape[1]
     if n < 2:
         return float("inf")
-    if n > 64:
-        return min(min_separation(snap) for snap in q)
+    if n > _DENSE:
+        return float(min(cKDTree(snap).query(snap, k=2)[0][:, 1].min() for snap in q))
     diff = q[:, :, None, :] - q[:, None, :, :]
     d2 = (diff * diff).sum(-1)
     iu = np.triu_indices(n, 1)
     return float(np.sqrt(d2[:, iu[0], iu[1]].min()))
+
+
+def obstacle_distance(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
+    """Each vehicle's distance to its nearest obstacle surface, (N,) m (inf without any)."""
+    d = np.full(len(positions), np.inf)
+    for obs in obstacles:
+        d = np.minimum(d, obs.distance_normal(positions)[0])
+    return d
+
+
+def wall_distance(positions: np.ndarray, room: Room | None) -> np.ndarray:
+    """Each vehicle's distance to the nearest wall or the ceiling, (N,) m. The floor is left
+    out: it is where vehicles take off and land."""
+    if room is None:
+        return np.full(len(positions), np.inf)
+    return np.delete(room.faces(positions)[0], 2, axis=1).min(axis=1)

@@ -7,6 +7,7 @@ metres, got [1, 2]``). Nothing past :func:`load_mission` sees a raw dict.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -322,6 +323,21 @@ class Mission(_Model):
     def vehicle_list(self) -> list[VehicleSpec]:
         v = self.vehicles
         return v.expand() if isinstance(v, VehicleGrid) else list(v)
+
+    def start_positions(self) -> np.ndarray:
+        """Where simulated vehicles start, (N, 3) m, ENU: each vehicle's ``start``, or a grid
+        0.5 m apart from 0.5 m off the arena's corner, on the floor."""
+        vehicles = self.vehicle_list()
+        lo = self.arena.lo
+        cols = math.ceil(math.sqrt(len(vehicles)))
+        out = []
+        for k, v in enumerate(vehicles):
+            if v.start is not None:
+                out.append(v.start)
+            else:
+                r, c = divmod(k, cols)
+                out.append((lo[0] + 0.5 + 0.5 * c, lo[1] + 0.5 + 0.5 * r, lo[2]))
+        return np.asarray(out, dtype=float)
 
     def obstacle_models(self) -> tuple[Obstacle, ...]:
         out: list[Obstacle] = []

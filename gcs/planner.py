@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 
 from gcs.allocation import AllocationResult, Allocator, Method, cost_matrix
 from gcs.controller import Gains, formation_angle, velocity_command
+from gcs.metrics import obstacle_distance
 from gcs.obstacles import Obstacle, Room
 from gcs.shapes import rotation_z, shape_template
 
@@ -172,9 +173,7 @@ class Planner:
         u, d_obs, d_room = velocity_command(q, assigned, pairs, goal, obstacles, cfg.room,
                                             cfg.gains)
         if extra_obstacles:  # report the distance to the mission's obstacles only
-            d_obs = np.full(n, np.inf)
-            for obs in cfg.obstacles:
-                d_obs = np.minimum(d_obs, obs.distance_normal(q)[0])
+            d_obs = obstacle_distance(q, cfg.obstacles)
         target = assigned + b
         err = float(np.linalg.norm(q - target, axis=1).mean())
         return PlanStep(u, target, assign, self._alpha, reallocated, err, d_obs, d_room)

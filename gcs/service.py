@@ -24,16 +24,19 @@ from pathlib import Path
 from typing import Any
 
 from gcs.clock import LoopClock
-from gcs.fastsim import log_header
 from gcs.mission import Mission, VehicleSpec
-from gcs.steplog import StepLogWriter
+from gcs.steplog import StepLogWriter, mission_header
 from gcs.supervisor import Status, Supervisor
 from links.base import Link, VehicleHandle
 from links.registry import LinkTarget, default_registry
 
-__all__ = ["ServiceOptions", "open_links", "run_service"]
+__all__ = ["LinkConfigError", "ServiceOptions", "open_links", "run_service"]
 
 log = logging.getLogger(__name__)
+
+
+class LinkConfigError(ValueError):
+    """A vehicle's link cannot be opened as configured (bad URI, option or scheme)."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,11 @@ async def open_links(
             if not is_simulated(v, force_sim):
                 by_uri[v.link].append(LinkTarget(v.id, v.system_id))
         for uri, targets in by_uri.items():
-            link = registry.open(uri, targets, **options_for(uri, mission, link_options, tlog))
+            try:
+                link = registry.open(uri, targets,
+                                     **options_for(uri, mission, link_options, tlog))
+            except ValueError as exc:  # a bad URI or option: the user's to fix
+                raise LinkConfigError(f"link {uri}: {exc}") from None
             await link.start()
             stack.push_async_callback(link.close)
             links.append(link)
@@ -141,7 +148,7 @@ async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, An
 
         options.tlog_path.parent.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(options.tlog_path)
-    writer = StepLogWriter(options.log_path, log_header(mission)) if options.log_path else None
+    writer = StepLogWriter(options.log_path, mission_header(mission)) if options.log_path else None
     keys = KeySpace(options.prefix) if options.prefix else KeySpace.for_mission(mission.name)
     ids = [v.id for v in mission.vehicle_list()]
     holder: dict[str, Supervisor] = {}

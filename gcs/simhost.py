@@ -21,7 +21,6 @@ import contextlib
 from collections.abc import Sequence
 from typing import Any
 
-from gcs.fastsim import start_positions
 from gcs.mission import Mission, VehicleSpec
 from links.base import Link
 from links.registry import LinkTarget, default_registry, scheme_of
@@ -93,7 +92,7 @@ class SimHost:
 
     async def _start(self) -> None:
         everyone = self.mission.vehicle_list()
-        starts = start_positions(self.mission)
+        starts = self.mission.start_positions()
         index = {v.id: k for k, v in enumerate(everyone)}
         px4 = [v for v in self.vehicles if sim_kind(v) == "px4"]
         cfs = [v for v in self.vehicles if sim_kind(v) == "crazyflie"]

@@ -23,7 +23,21 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["FlightLog", "StepLogWriter", "read_log"]
+__all__ = ["FlightLog", "LogError", "StepLogWriter", "mission_header", "read_log"]
+
+
+def mission_header(mission: Any) -> dict[str, Any]:
+    """The header of a log of ``mission`` (a :class:`gcs.mission.Mission`): what ``gcs report``
+    needs to draw it without the mission file."""
+    room = mission.arena
+    return {
+        "mission": mission.name,
+        "vehicle_ids": [v.id for v in mission.vehicle_list()],
+        "arena": {"lo": list(room.lo), "hi": list(room.hi)},
+        "obstacles": [o.model_dump() for o in mission.obstacles],
+        "goals": [list(map(float, g)) for g in mission.flight_goals()],
+        "formation": mission.formation.model_dump(),
+    }
 
 
 def _num(x: float) -> float | None:

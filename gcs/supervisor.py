@@ -119,7 +119,7 @@ class Supervisor:
         self._landing_requested = asyncio.Event()
         self._pending_goal: np.ndarray | None = None
         self._airborne: set[str] = set()
-        self._seen: dict[str, float] = {}
+        self._seen: dict[str, tuple[float, float]] = {}  # last ingested (stamp, arrival)
         self._t0: float | None = None
         self._tasks: set[asyncio.Future[None]] = set()
         self._alloc_job: asyncio.Future[Any] | None = None
@@ -169,7 +169,7 @@ class Supervisor:
             tel = h.telemetry()
             if tel is not None and tel.position is not None and self._seen.get(vid) != (
                     tel.stamp_s, tel.received_s):
-                self._seen[vid] = (tel.stamp_s, tel.received_s)  # type: ignore[assignment]
+                self._seen[vid] = (tel.stamp_s, tel.received_s)
                 self.estimator.ingest(tel)
 
     async def _all(self, what: str, ids: list[str],

@@ -56,9 +56,7 @@ class MissionTracker:
         if self.done:
             self.goals.append(goal)
         else:
-            self.goals.insert(self.goal_index, goal)
-            # The goal it displaced is no longer flown.
-            del self.goals[self.goal_index + 1]
+            self.goals[self.goal_index] = goal  # the goal it displaces is no longer flown
 
     def observe(
         self,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from types import TracebackType
 from typing import Any
 
@@ -116,8 +117,6 @@ class LiveStatus:
         return table
 
     def status(self, st: Any) -> None:
-        import time
-
         now = time.monotonic()
         self._latest = st
         if self._live is None or now - self._last < self.min_period_s:

@@ -52,18 +52,21 @@ def test_omega_is_finite_difference_gradient_of_phi(k: float, seed: int) -> None
 
 
 def test_pair_term_minimum_at_desired_distance() -> None:
+    """The corrected pair potential (NOTES.md: 1/beta_ij^k, not the printed constant) is
+    smallest where ||q_i - q_j|| = ||l_ij||, and Omega vanishes there."""
     l = np.array([[0.6, 0.0, 0.0]])
     ds = np.linspace(0.1, 1.5, 2801)
     rel = np.column_stack([ds, np.zeros_like(ds), np.zeros_like(ds)])
-    # The beta part alone (no gamma): smallest where ||q_i - q_j|| = ||l_ij||.
-    beta = 0.5 * ds**2
-    bl = 0.5 * 0.36
-    vals = beta / bl**2 + 1 / beta
-    assert ds[np.argmin(vals)] == pytest.approx(0.6, abs=1e-3)
-    # Omega vanishes there (gamma and beta both at rest).
+    phi = pair_potential(rel, np.repeat(l, len(ds), axis=0), 0.002, 1.0)
+    assert ds[np.argmin(phi)] == pytest.approx(0.6, abs=1e-3)
+    # Its collision part grows without bound as the two meet (the printed constant
+    # 1/beta_ijl^k would stay at delta / beta_ijl = 0.011 whatever the distance).
+    close = np.array([[0.01, 0.0, 0.0], [0.05, 0.0, 0.0]])
+    beta_part = pair_potential(close, np.repeat(l, 2, axis=0), 0.002, 1.0) - 0.5 * (
+        (close - l) ** 2).sum(1)
+    assert beta_part[1] > 1.0 and beta_part[0] > 20 * beta_part[1]
     om = pair_omega(np.array([[0.6, 0, 0]]), l, 0.002, 1.0)
     assert np.allclose(om, 0.0, atol=1e-12)
-    assert rel.shape[0] == ds.shape[0]
 
 
 def test_coincident_vehicles_stay_finite_and_push_apart() -> None:

@@ -369,3 +369,12 @@ def test_cli_options_parse_positions_ports_and_params():
     assert grid.shape == (5, 3) and len({tuple(p) for p in grid}) == 5
     with pytest.raises(SystemExit):
         parser.parse_args(["--position", "1,2"])
+
+
+def test_ports_out_of_range_are_refused_up_front() -> None:
+    """A base port that leaves no room for every vehicle is an error, not a sender that fails
+    at every tick (found by `gcs sim --vehicles 2 --gcs-port 99999`)."""
+    with pytest.raises(ValueError, match="out of range"):
+        SimSwarm([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], gcs_base_port=65535, local_base_port=0)
+    with pytest.raises(ValueError, match="out of range"):
+        SimSwarm([[0.0, 0.0, 0.0]], gcs_base_port=0, local_base_port=70000)

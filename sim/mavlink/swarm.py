@@ -171,6 +171,11 @@ class SimSwarm:
         self.shared_port = shared_port
         planned_gcs, self._local_ports = port_plan(n, gcs_base_port, local_base_port, shared_port)
         self._gcs_ports = list(gcs_ports) if gcs_ports is not None else planned_gcs
+        for what, ports in (("GCS", self._gcs_ports), ("local", self._local_ports)):
+            bad = [p for p in ports if not 0 <= p <= 65535]
+            if bad:
+                raise ValueError(f"{what} UDP port {bad[0]} is out of range 0..65535 "
+                                 f"({n} vehicle(s) need one port each from the base port)")
         self._tick = 1.0 / (tick_hz or physics_hz)
         self.counters = SwarmCounters()
         self._encoders = [Encoder(sid) for sid in self.core.system_ids]
