@@ -42,7 +42,6 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.bus.keys import KeySpace  # noqa: E402
 from gcs.bus.link_bridge import LinkBridge  # noqa: E402
-from gcs.bus.memory_link import MemoryLink  # noqa: E402
 from gcs.bus.remote import BusFleet  # noqa: E402
 from gcs.bus.schema import VehicleState, encode  # noqa: E402
 from gcs.bus.session import (  # noqa: E402
@@ -52,6 +51,7 @@ from gcs.bus.session import (  # noqa: E402
     open_session,
 )
 from links.base import LandedState  # noqa: E402
+from links.memory import MemoryLink  # noqa: E402
 
 KEYS = KeySpace.for_mission("bench")
 PAYLOAD_BYTES = len(

@@ -28,11 +28,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from gcs.estimator import EstimatorSettings, Rejection, SwarmEstimator, VehicleTrack
-from gcs.estimator_batch import BatchTracks
-from gcs.telemetry_faults import DeliveryQueue, FaultInjector, TelemetryFaults
-from gcs.vehicle_model import VehicleModel
+from gcs.app.faults import DeliveryQueue, FaultInjector, TelemetryFaults
+from gcs.estimation.batch import BatchTracks
+from gcs.estimation.swarm import EstimatorSettings, Rejection, SwarmEstimator, VehicleTrack
 from links.base import VehicleTelemetry
+from sim.vehicle_model import VehicleModel
 
 TELEMETRY_HZ, PLANNER_HZ = 50, 20
 LOCAL = EstimatorSettings(stamp_clock="local")

@@ -30,11 +30,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from gcs.clock import LoopClock
-from gcs.mission import parse_mission
-from gcs.service import open_links
-from gcs.supervisor import Supervisor
+from gcs.app.service import open_links
+from gcs.flight.supervisor import Supervisor
+from gcs.mission.model import parse_mission
 from links.base import VehicleHandle
+from links.clock import LoopClock
 
 
 class Timed(VehicleHandle):
@@ -143,7 +143,7 @@ def sim_process(spec: dict, base_port: int):
         path = Path(tmp) / "m.yaml"
         path.write_text(yaml.safe_dump(spec))
         proc = subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", "sim", "--mission", str(path), "--gcs-port",
+            [sys.executable, "-m", "gcs.cli.main", "sim", "--mission", str(path), "--gcs-port",
              str(base_port), "--local-port", "0"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1"})

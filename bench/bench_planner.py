@@ -24,9 +24,9 @@ import time
 
 import numpy as np
 
-from gcs.controller import Gains
-from gcs.planner import Planner, PlannerConfig
-from gcs.shapes import formation
+from gcs.formation.controller import Gains
+from gcs.formation.planner import Planner, PlannerConfig
+from gcs.formation.shapes import formation
 
 
 def scenario(n: int, seed: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:

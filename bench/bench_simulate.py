@@ -12,8 +12,8 @@ import argparse
 import statistics
 import time
 
-from gcs.fastsim import simulate
-from gcs.mission import load_mission
+from gcs.app.fastsim import simulate
+from gcs.mission.model import load_mission
 
 
 def main() -> None:

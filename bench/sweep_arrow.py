@@ -17,8 +17,8 @@ import argparse
 
 import yaml
 
-from gcs.fastsim import SimOptions, simulate
-from gcs.mission import parse_mission
+from gcs.app.fastsim import SimOptions, simulate
+from gcs.mission.model import parse_mission
 
 SEEDS = (5, 0, 3, 1, 2, 8)  # numpy permutations of 3 goals: all six orders
 REMOVALS = ({5.0: "uav6"}, {30.0: "uav6"}, {12.0: "uav3"}, {30.0: "uav3"}, {20.0: "uav1"})

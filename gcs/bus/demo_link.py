@@ -21,9 +21,9 @@ import numpy as np
 
 from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
-from gcs.bus.memory_link import MemoryLink
 from gcs.bus.session import SessionOptions, endpoints_arg, open_session_async
 from links.base import LandedState
+from links.memory import MemoryLink
 
 __all__ = ["main", "run_demo_link"]
 

@@ -9,7 +9,7 @@ Layers, from the wire inwards:
   ports (TOC v2, blocks, reads/writes); :mod:`~sim.crazyflie.tables` -- what they publish.
 - :mod:`~sim.crazyflie.flight` -- commander priorities, set point watchdog, supervisor, and
   :mod:`~sim.crazyflie.hl_planner` -- the high-level commander's planner (vectorized).
-- :mod:`~sim.crazyflie.dynamics` -- Eq. (8) (``gcs.vehicle_model``) with motors on/off;
+- :mod:`~sim.crazyflie.dynamics` -- Eq. (8) (``sim.vehicle_model``) with motors on/off;
   :mod:`~sim.crazyflie.battery` -- ``pm.vbat``.
 
 Frames: the world is ENU (m); the Crazyflie world frame (x forward, y left, z up) is taken to be

@@ -1,6 +1,6 @@
 """Eq. (8) for N Crazyflies, with motors that can be off (then the vehicle falls).
 
-Motors on: the paper's closed-loop velocity model (:class:`gcs.vehicle_model.VehicleModel`)
+Motors on: the paper's closed-loop velocity model (:class:`sim.vehicle_model.VehicleModel`)
 follows the velocity command. Motors off: ballistic flight under gravity until the floor, where
 the vehicle stops; its model state (acceleration, dead-time queue) is cleared so that it starts
 clean when the motors come back. World ENU, m, s. Pure: no clock, no I/O.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.vehicle_model import VehicleModel, VehicleState3
+from sim.vehicle_model import VehicleModel, VehicleState3
 
 __all__ = ["GRAVITY", "SwarmDynamics"]
 

@@ -2,7 +2,7 @@
 
 Layers, innermost first (each usable and testable alone):
 
-- :mod:`.physics` — the plant: Eq. (8) via ``gcs.vehicle_model``, heading, battery (pure).
+- :mod:`.physics` — the plant: Eq. (8) via ``sim.vehicle_model``, heading, battery (pure).
 - :mod:`.control` — PX4-style position/velocity controller, vectorized over vehicles (pure).
 - :mod:`.vehicle` — one vehicle's commander/navigator: MAVLink message + time -> messages.
 - :mod:`.telemetry` — PX4's telemetry messages built from the plant state.

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.vehicle_model import ModelParams
+from sim.vehicle_model import ModelParams
 
 from .control import ControlGains, ControlTargets, control
 from .frames import GeoOrigin

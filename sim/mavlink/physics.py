@@ -1,7 +1,7 @@
 """The simulated multirotors as a plant: Eq. (8) dynamics, heading, battery. Pure, vectorized.
 
 :class:`Plant` advances N vehicles by one fixed step with :func:`Plant.step`: velocity set points
-go through ``gcs.vehicle_model.VehicleModel`` (the paper's Eq. (8), exact discretization, ground
+go through ``sim.vehicle_model.VehicleModel`` (the paper's Eq. (8), exact discretization, ground
 contact at ``floor_z``); heading follows a commanded yaw rate; the battery drains with time and
 thrust. Everything is world ENU, metres, seconds. No clock, no I/O: state in, state out.
 """
@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcs.vehicle_model import ModelParams, VehicleModel, VehicleState3
+from sim.vehicle_model import ModelParams, VehicleModel, VehicleState3
 
 from .frames import GRAVITY, wrap_pi
 

@@ -1,0 +1,212 @@
+"""``gcs start``: the ground control service, end to end.
+
+1. Simulated vehicles the mission names (``sim://``, or every vehicle with ``--sim``) are started
+   in this process (:mod:`gcs.app.simhost`) and reached through the real links over loopback UDP,
+   exactly like hardware: no shortcut around the link.
+2. One link per distinct URI (several vehicles may share a port), from the link registry.
+3. The links are put on the zenoh bus (:class:`gcs.bus.link_bridge.LinkBridge`) and the
+   supervisor flies bus handles (:class:`gcs.bus.remote.BusFleet`): in one process on an
+   in-process zenoh session by default, across processes and hosts with ``--connect`` /
+   ``--zenoh-config``. With ``--planner-only`` the links live in other processes (``gcs link``).
+4. The supervisor flies the mission; the live display, the ``--log`` step log, the ``.tlog`` and
+   the ``--summary`` JSON are written as it goes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+from collections import defaultdict
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gcs.flight.steplog import StepLogWriter, mission_header
+from gcs.flight.supervisor import Status, Supervisor
+from gcs.mission.model import Mission, VehicleSpec
+from links.base import Link, VehicleHandle
+from links.clock import LoopClock
+from links.registry import LinkTarget, default_registry
+
+__all__ = ["LinkConfigError", "ServiceOptions", "open_links", "run_service"]
+
+log = logging.getLogger(__name__)
+
+
+class LinkConfigError(ValueError):
+    """A vehicle's link cannot be opened as configured (bad URI, option or scheme)."""
+
+
+@dataclass(frozen=True)
+class ServiceOptions:
+    sim: bool = False  # fly every vehicle on simulated vehicles, whatever its link says
+    summary_path: Path | None = None
+    log_path: Path | None = None
+    tlog_path: Path | None = None
+    bus: Any = None  # gcs.bus.session.SessionOptions, or None for the embedded default
+    prefix: str | None = None  # bus key prefix (default swarm/<mission name>)
+    planner_only: bool = False  # links run elsewhere (gcs link); plan over the bus only
+    link_options: dict[str, Any] = field(default_factory=dict)
+    on_status: Callable[[Status], None] | None = None
+    on_event: Callable[[str, str | None, str], None] | None = None
+    on_supervisor: Callable[[Supervisor], None] | None = None  # tests: reach the supervisor
+    on_simhost: Callable[[Any], None] | None = None  # tests: reach the simulated vehicles
+
+
+def is_simulated(spec: VehicleSpec, force_sim: bool) -> bool:
+    return force_sim or spec.link.startswith("sim://")
+
+
+@contextlib.asynccontextmanager
+async def open_links(
+    mission: Mission,
+    *,
+    force_sim: bool = False,
+    tlog: Any = None,
+    link_options: dict[str, Any] | None = None,
+    on_simhost: Callable[[Any], None] | None = None,
+) -> AsyncIterator[tuple[dict[str, VehicleHandle], list[Link]]]:
+    """Start the mission's simulated vehicles (if any), open and start one link per URI, and
+    yield ``(handles by vehicle id, links)``; everything is closed on exit.
+
+    ``link_options``: per protocol overrides, ``{"mavlink": {...}, "crazyflie": {...}}``.
+    """
+    from gcs.app.simhost import SimHost
+    from gcs.app.simhost import link_options as options_for
+
+    vehicles = mission.vehicle_list()
+    registry = default_registry()
+    async with contextlib.AsyncExitStack() as stack:
+        links: list[Link] = []
+        sim = [v for v in vehicles if is_simulated(v, force_sim)]
+        if sim:
+            host = await stack.enter_async_context(SimHost(mission, sim, tlog=tlog,
+                                                           link_options=link_options))
+            links.extend(host.links)
+            if on_simhost:
+                on_simhost(host)
+        by_uri: dict[str, list[LinkTarget]] = defaultdict(list)
+        for v in vehicles:
+            if not is_simulated(v, force_sim):
+                by_uri[v.link].append(LinkTarget(v.id, v.system_id))
+        for uri, targets in by_uri.items():
+            try:
+                link = registry.open(uri, targets,
+                                     **options_for(uri, mission, link_options, tlog))
+            except ValueError as exc:  # a bad URI or option: the user's to fix
+                raise LinkConfigError(f"link {uri}: {exc}") from None
+            await link.start()
+            stack.push_async_callback(link.close)
+            links.append(link)
+        handles: dict[str, VehicleHandle] = {}
+        for link in links:
+            handles.update(link.vehicles())
+        missing = [v.id for v in vehicles if v.id not in handles]
+        if missing:
+            raise RuntimeError(f"no link serves {', '.join(missing)}")
+        yield {v.id: handles[v.id] for v in vehicles}, links
+
+
+_BUS_EVENTS = {"vehicle_lost": "VEHICLE_LOST", "vehicle_back": "VEHICLE_BACK",
+               "mission_aborted": "FAILSAFE", "land_timeout": "FAILSAFE",
+               "command_failed": "FAILSAFE", "interrupted": "FAILSAFE"}
+
+
+def swarm_status(mission: Mission, st: Status) -> Any:
+    """The supervisor's status as the bus's :class:`~gcs.bus.schema.SwarmStatus`."""
+    import math
+    import time
+
+    from gcs.bus.schema import SwarmStatus
+
+    def metres(x: float | None) -> float | None:
+        return x if x is not None and math.isfinite(x) else None
+
+    return SwarmStatus(
+        mission=mission.name, phase=st.phase.value,
+        goal=None if st.goal is None else tuple(st.goal),
+        goal_index=st.goal_index, allocation=dict(st.allocation),
+        formation_error_m=metres(st.formation_error), min_separation_m=metres(st.min_separation),
+        vehicles_connected=tuple(st.connected), vehicles_lost=tuple(st.lost),
+        detail=st.message[:1024], sent_s=time.time(),
+    )
+
+
+async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, Any]:
+    """Fly ``mission`` and return its summary (also written to ``options.summary_path``)."""
+    from gcs.bus.keys import KeySpace
+    from gcs.bus.link_bridge import LinkBridge
+    from gcs.bus.planner_side import PlannerBus
+    from gcs.bus.schema import EventKind
+    from gcs.bus.session import SessionOptions, open_session_async
+
+    tlog = None
+    if options.tlog_path is not None:
+        from links.mavlink.tlog import TlogWriter
+
+        options.tlog_path.parent.mkdir(parents=True, exist_ok=True)
+        tlog = TlogWriter(options.tlog_path)
+    writer = StepLogWriter(options.log_path, mission_header(mission)) if options.log_path else None
+    keys = KeySpace(options.prefix) if options.prefix else KeySpace.for_mission(mission.name)
+    ids = [v.id for v in mission.vehicle_list()]
+    holder: dict[str, Supervisor] = {}
+
+    def on_goal(goal: Any) -> None:
+        sup = holder.get("sup")
+        if sup is not None:
+            try:
+                sup.request_goal(goal.position)
+            except ValueError as exc:
+                log.warning("goal from %s refused: %s", goal.source or "the bus", exc)
+
+    def on_land(req: Any) -> None:
+        if (sup := holder.get("sup")) is not None:
+            sup.request_land()
+
+    try:
+        async with contextlib.AsyncExitStack() as stack:
+            session = await open_session_async(options.bus or SessionOptions())
+            stack.callback(session.close)
+            if not options.planner_only:
+                _, links = await stack.enter_async_context(
+                    open_links(mission, force_sim=options.sim, tlog=tlog,
+                               link_options=options.link_options,
+                               on_simhost=options.on_simhost))
+                bridge = LinkBridge(session, links, keys, name="embedded")
+                await bridge.start()
+                stack.push_async_callback(bridge.close)
+            bus = PlannerBus(session, keys, ids, on_goal=on_goal, on_land=on_land,
+                             status_provider=lambda: swarm_status(mission, holder["sup"].status),
+                             loss_timeout_s=mission.timeouts.vehicle_lost_s)
+            await bus.start()
+            stack.push_async_callback(bus.close)
+
+            def on_status(st: Status) -> None:
+                bus.status.publish(swarm_status(mission, st))
+                if options.on_status:
+                    options.on_status(st)
+
+            def on_event(event: str, vehicle_id: str | None, detail: str) -> None:
+                kind = _BUS_EVENTS.get(event)
+                if kind is not None:
+                    bus.events.publish(EventKind[kind], vehicle_id, f"{event}: {detail}")
+                if options.on_event:
+                    options.on_event(event, vehicle_id, detail)
+
+            sup = Supervisor(mission, bus.fleet.vehicles(), LoopClock(), log_writer=writer,
+                             on_status=on_status, on_event=on_event)
+            holder["sup"] = sup
+            if options.on_supervisor:
+                options.on_supervisor(sup)
+            summary = await sup.run()
+    finally:
+        if writer:
+            writer.close()
+        if tlog is not None:
+            tlog.close()
+    if options.summary_path:
+        options.summary_path.parent.mkdir(parents=True, exist_ok=True)
+        options.summary_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary

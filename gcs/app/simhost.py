@@ -1,0 +1,145 @@
+"""Simulated vehicles started by the service itself (``sim://`` vehicles, or all with ``--sim``).
+
+Each simulated vehicle is reached through the real link over loopback UDP, exactly like hardware:
+
+- ``sim://`` / ``sim://px4`` and, under ``--sim``, any MAVLink URI: a PX4-like vehicle
+  (:class:`sim.mavlink.swarm.SimSwarm`). As in PX4's multi-vehicle SITL each vehicle has its own
+  UDP port pair; here the service first opens one ``udpin://127.0.0.1:0`` MAVLink link per
+  vehicle (an OS-chosen free port, so two runs never collide) and tells each simulated vehicle
+  to send to its link's port.
+- ``sim://crazyflie`` and, under ``--sim``, ``radio://`` / ``udp://``: a simulated Crazyflie
+  (:class:`sim.crazyflie.swarm.CrazyflieSwarm`) on its own UDP port, reached by the cflib link
+  through cflib's UDP driver.
+
+The simulated vehicles start where the mission says (``start``), or on a grid in the arena's
+corner, on the floor.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from typing import Any
+
+from gcs.mission.model import Mission, VehicleSpec
+from links.base import Link
+from links.registry import LinkTarget, default_registry, scheme_of
+
+__all__ = ["SimHost", "link_options", "sim_kind"]
+
+_CRAZYFLIE_SCHEMES = ("radio", "udp")
+
+
+def link_options(uri: str, mission: Mission, overrides: dict[str, Any] | None = None,
+                 tlog: Any = None) -> dict[str, Any]:
+    """Options for the link of ``uri``, in that protocol's own names, from the mission."""
+    over = dict(overrides or {})
+    if scheme_of(uri) in _CRAZYFLIE_SCHEMES:
+        return {"loss_timeout_s": mission.timeouts.vehicle_lost_s,
+                **over.get("crazyflie", {})}
+    opts = {"link_loss_timeout_s": mission.timeouts.vehicle_lost_s,
+            "control_rate_hz": max(mission.control.rate_hz, 5.0), **over.get("mavlink", {})}
+    if tlog is not None:
+        opts["tlog"] = tlog
+    return opts
+
+
+def sim_kind(spec: VehicleSpec) -> str:
+    """'px4' or 'crazyflie': which simulated vehicle stands in for ``spec``."""
+    uri = spec.link.lower()
+    if uri.startswith("sim://"):
+        kind = uri[len("sim://"):].strip("/") or "px4"
+        if kind not in ("px4", "crazyflie"):
+            raise ValueError(f"vehicle {spec.id}: unknown simulated vehicle {spec.link!r} "
+                             "(expected sim://, sim://px4 or sim://crazyflie)")
+        return kind
+    return "crazyflie" if scheme_of(uri) in _CRAZYFLIE_SCHEMES else "px4"
+
+
+class SimHost:
+    """Async context manager: simulated vehicles plus the started links that reach them.
+
+    After entry: ``uris`` maps vehicle id -> (link URI, system id), ``links`` are the started
+    links (owned and closed by this object), ``link_uris`` their URIs, ``px4`` and ``crazyflies``
+    the simulators (for tests: ``silence``, true positions).
+    """
+
+    def __init__(self, mission: Mission, vehicles: Sequence[VehicleSpec], *, tlog: Any = None,
+                 link_options: dict[str, Any] | None = None):
+        self.mission = mission
+        self.vehicles = list(vehicles)
+        self.tlog = tlog
+        self.link_options = dict(link_options or {})  # {"mavlink": {...}, "crazyflie": {...}}
+        self.uris: dict[str, tuple[str, int | None]] = {}
+        self.links: list[Link] = []
+        self.link_uris: set[str] = set()
+        self.px4: Any = None
+        self.crazyflies: Any = None
+        self.px4_ids: list[str] = []
+        self.crazyflie_ids: list[str] = []
+        self._stack = contextlib.AsyncExitStack()
+
+    async def __aenter__(self) -> SimHost:
+        try:
+            await self._start()
+        except BaseException:
+            await self._stack.aclose()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self._stack.aclose()
+
+    async def _start(self) -> None:
+        everyone = self.mission.vehicle_list()
+        starts = self.mission.start_positions()
+        index = {v.id: k for k, v in enumerate(everyone)}
+        px4 = [v for v in self.vehicles if sim_kind(v) == "px4"]
+        cfs = [v for v in self.vehicles if sim_kind(v) == "crazyflie"]
+        registry = default_registry()
+        if px4:
+            from sim.mavlink.swarm import SimSwarm
+
+            sysids = [v.system_id or (k + 1) for k, v in enumerate(px4)]
+            ports = []
+            for v, sysid in zip(px4, sysids, strict=True):
+                link = registry.open("udpin://127.0.0.1:0", [LinkTarget(v.id, sysid)],
+                                     **link_options("udpin://", self.mission, self.link_options,
+                                                    self.tlog))
+                await link.start()
+                self._stack.push_async_callback(link.close)
+                addr = link.local_address  # type: ignore[attr-defined]
+                ports.append(int(addr[1]))
+                uri = f"udpin://127.0.0.1:{addr[1]}"
+                self.links.append(link)
+                self.link_uris.add(uri)
+                self.uris[v.id] = (uri, sysid)
+            self.px4 = SimSwarm([starts[index[v.id]] for v in px4], sysids, gcs_ports=ports,
+                                local_base_port=0, floor_z=float(self.mission.arena.lo[2]))
+            await self.px4.start()
+            self._stack.push_async_callback(self.px4.close)
+            self.px4_ids = [v.id for v in px4]
+        if cfs:
+            from sim.crazyflie.swarm import CrazyflieSwarm
+
+            self.crazyflies = CrazyflieSwarm([starts[index[v.id]] for v in cfs], base_port=0)
+            await self.crazyflies.start()
+            self._stack.push_async_callback(self.crazyflies.close)
+            for v, uri in zip(cfs, self.crazyflies.uris(), strict=True):
+                link = registry.open(uri, [LinkTarget(v.id, None)],
+                                     **link_options(uri, self.mission, self.link_options))
+                await link.start()
+                self._stack.push_async_callback(link.close)
+                self.links.append(link)
+                self.link_uris.add(uri)
+                self.uris[v.id] = (uri, None)
+            self.crazyflie_ids = [v.id for v in cfs]
+
+    def silence(self, vehicle_id: str, silent: bool = True) -> None:
+        """Make one simulated vehicle stop answering (tests: vehicle loss)."""
+        if vehicle_id in self.px4_ids:
+            self.px4.silence(self.uris[vehicle_id][1], silent)
+        elif vehicle_id in self.crazyflie_ids:
+            self.crazyflies.silence(self.crazyflie_ids.index(vehicle_id), silent)
+        else:
+            raise KeyError(f"{vehicle_id} is not a simulated vehicle of this host")
