@@ -26,6 +26,7 @@ __all__ = [
     "Link",
     "LinkCounters",
     "LinkEvent",
+    "LinkTarget",
     "VehicleHandle",
     "VehicleTelemetry",
 ]
@@ -71,6 +72,15 @@ class VehicleTelemetry:
     landed: LandedState = LandedState.UNKNOWN
     link_quality: float = 1.0
     autopilot: str = "unknown"
+
+
+@dataclass(frozen=True)
+class LinkTarget:
+    """One vehicle to reach through a link: the mission's id and, where the protocol has one,
+    its address on the link (MAVLink system id; a Crazyflie's radio address is in the URI)."""
+
+    vehicle_id: str
+    system_id: int | None = None
 
 
 class CommandError(Exception):

@@ -1,14 +1,20 @@
-"""An in-memory :class:`links.base.Link`: vehicles that exist only as Python objects.
+"""A test double of :class:`links.base.Link`: vehicles that exist only as Python objects.
 
-It stands in for real links where the bus, not the protocol, is what runs: bus tests, the bus
-bench, demos of ``gcs watch``. Its vehicles report whatever :meth:`MemoryVehicle.report` is
-given, record the set points and commands they receive, and can be told to refuse a command
-(with the answer a vehicle would give) or to never answer it.
+For code that runs on top of the vehicle interface and not on a protocol: the bus (its tests,
+its bench, the demo link process behind ``gcs watch``), or anything else that needs vehicles
+without sockets. A :class:`MemoryVehicle` sends whatever :meth:`MemoryVehicle.report` is given
+through the link's state callbacks, records the set points and commands it receives, and can be
+told to refuse a command (with the answer a vehicle would give) or to never answer it;
+:meth:`MemoryLink.emit_event` plays the link's events. Time comes from the ``monotonic``
+callable given to the link (e.g. :meth:`links.clock.ManualClock.now`). Nothing here flies: an
+accepted command changes the newest snapshot at once and re-emits it (``arm`` -> armed,
+``takeoff`` -> in the air, ``land`` -> mode LAND).
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections.abc import Callable, Iterable
 
@@ -28,8 +34,15 @@ __all__ = ["MemoryLink", "MemoryVehicle"]
 
 
 class MemoryVehicle(VehicleHandle):
-    """One in-memory vehicle. ``refuse[command] = answer`` makes that command raise
-    :class:`CommandError` with ``answer``; a command in ``hang`` never returns."""
+    """One in-memory vehicle, built by :class:`MemoryLink`.
+
+    What it received: ``last_velocity`` (the newest set point, m/s world ENU, or None),
+    ``setpoints`` (how many), ``commands`` (``(name, argument)`` in order; the argument is the
+    take-off altitude in m, else None). What it does: ``refuse[command] = answer`` makes that
+    command raise :class:`CommandError` with ``answer``; a command in ``hang`` never returns;
+    ``is_connected`` is what :meth:`connected` says; ``on_setpoint`` is called with each set
+    point.
+    """
 
     def __init__(self, vehicle_id: str, link: MemoryLink) -> None:
         self.vehicle_id = vehicle_id
@@ -51,7 +64,12 @@ class MemoryVehicle(VehicleHandle):
         stamp_s: float | None = None,
         **fields: object,
     ) -> VehicleTelemetry:
-        """Emit a new snapshot (positions m ENU, velocities m/s ENU) through the link."""
+        """Emit a new snapshot through the link and return it.
+
+        ``position`` m and ``velocity`` m/s, world ENU; ``stamp_s`` (s, default: the link's
+        clock) and any other :class:`VehicleTelemetry` field by keyword (``mode="OFFBOARD"``,
+        ``battery_v=12.1``, ...); ``received_s`` is the link's clock.
+        """
         now = self._link.monotonic()
         t = VehicleTelemetry(
             vehicle_id=self.vehicle_id,
@@ -113,18 +131,22 @@ class MemoryVehicle(VehicleHandle):
         self._set(armed=False)
 
     def _set(self, **changes: object) -> None:
+        """Re-emit the newest snapshot with ``changes`` (a command's effect), stamped now."""
         t = self._latest
         if t is None:
             return
-        fields = {k: getattr(t, k) for k in t.__dataclass_fields__}
-        fields.update(changes)
-        fields["stamp_s"] = fields["received_s"] = self._link.monotonic()
-        self._latest = VehicleTelemetry(**fields)  # type: ignore[arg-type]
+        now = self._link.monotonic()
+        changes.update(stamp_s=now, received_s=now)
+        self._latest = dataclasses.replace(t, **changes)  # type: ignore[arg-type]
         self._link._emit_state(self._latest)
 
 
 class MemoryLink(Link):
-    """A link whose vehicles are :class:`MemoryVehicle` objects, by mission id."""
+    """A link whose vehicles are :class:`MemoryVehicle` objects, by mission id.
+
+    ``monotonic`` is its clock, s (``stamp_s`` and ``received_s`` of every snapshot).
+    ``start`` and ``close`` only set ``started``; nothing is opened.
+    """
 
     def __init__(
         self,

@@ -43,12 +43,13 @@ def ensure_drivers() -> None:
             cflib.crtp.init_drivers()
 
 
-def driver_inbox(cf: Crazyflie) -> object:
+def driver_inbox(cf: Crazyflie) -> queue.Queue[object] | None:
     """The open driver's receive queue (keep it: cflib drops the driver on a link error)."""
-    return getattr(cf.link, "in_queue", None)
+    inbox = getattr(cf.link, "in_queue", None)
+    return inbox if isinstance(inbox, queue.Queue) else None
 
 
-def close_link_quickly(cf: Crazyflie, inbox: object = None) -> None:
+def close_link_quickly(cf: Crazyflie, inbox: queue.Queue[object] | None = None) -> None:
     """``cf.close_link()`` without its races and its 1 s wait (blocking; run it on a worker).
 
     The packet handler blocks in the driver's ``in_queue.get(timeout=1)``; ``None`` items make
@@ -61,12 +62,12 @@ def close_link_quickly(cf: Crazyflie, inbox: object = None) -> None:
         inbox = driver_inbox(cf)
     done = threading.Event()
 
-    def nudge() -> None:
+    def nudge(q: queue.Queue[object]) -> None:
         while not done.wait(0.01):
-            inbox.put(None)  # type: ignore[union-attr]
+            q.put(None)
 
-    nudger = threading.Thread(target=nudge, name="cf-close-nudge", daemon=True)
-    if isinstance(inbox, queue.Queue):
+    nudger = threading.Thread(target=nudge, args=(inbox,), name="cf-close-nudge", daemon=True)
+    if inbox is not None:
         nudger.start()
     try:
         cf.close_link()

@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -27,17 +28,25 @@ from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
 from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
 
-from links.base import CommandError, CommandTimeout, Link, LinkCounters, LinkEvent, VehicleHandle
+from links.base import (
+    CommandError,
+    CommandTimeout,
+    Link,
+    LinkCounters,
+    LinkEvent,
+    LinkTarget,
+    VehicleHandle,
+)
 from links.crazyflie.drivers import close_link_quickly, driver_inbox, ensure_drivers
 from links.crazyflie.frames import CrazyflieFrame
 from links.crazyflie.options import CrazyflieLinkOptions
 from links.crazyflie.telemetry import RateQuality, StampUnwrapper, state_block_variables
-from links.registry import LinkTarget
+from links.crazyflie.vehicle import CrazyflieVehicle
 
 __all__ = ["CrazyflieLink"]
 
 log = logging.getLogger(__name__)
-Clock = Callable[[], float]
+MonotonicSeconds = Callable[[], float]  # (a links.clock.Clock's now; cflib threads call it)
 
 
 class CrazyflieLink(Link):
@@ -45,12 +54,9 @@ class CrazyflieLink(Link):
 
     def __init__(
         self, uri: str, target: LinkTarget, options: CrazyflieLinkOptions | None = None,
-        *, clock: Clock = time.monotonic,
+        *, clock: MonotonicSeconds = time.monotonic,
     ) -> None:
         super().__init__()
-        # Imported here: vehicle.py needs this module's class for type hints only.
-        from links.crazyflie.vehicle import CrazyflieVehicle
-
         self.uri = uri
         self.options = options or CrazyflieLinkOptions()
         self.clock = clock
@@ -74,7 +80,7 @@ class CrazyflieLink(Link):
         self._radio_quality: tuple[float, float] | None = None  # (0..1, time)
         self._waiters: dict[tuple[int, int], list[asyncio.Future[bytes]]] = {}
         self._log_config: LogConfig | None = None
-        self._inbox: object = None  # the cflib driver's receive queue, for a quick close
+        self._inbox: queue.Queue[object] | None = None  # the driver's receive queue (quick close)
 
     # --- Link -----------------------------------------------------------------------------------
     def vehicles(self) -> dict[str, VehicleHandle]:

@@ -66,7 +66,10 @@ class CrazyflieVehicle(VehicleHandle):
     def on_connected(self) -> None:
         opts = self._link.options
         self._keepalive = SetpointKeepAlive(
-            self._send_velocity, opts.keepalive_s, opts.setpoint_hold_s, self._link.clock,
+            send=self._send_velocity,
+            period_s=opts.keepalive_s,
+            hold_s=opts.setpoint_hold_s,
+            clock=self._link.clock,
             name=f"cf-keepalive-{self.vehicle_id}",
         )
         self._keepalive.start()
@@ -87,8 +90,14 @@ class CrazyflieVehicle(VehicleHandle):
             self._ground_z_cf = float(data["stateEstimate.z"]) if self.mode == "IDLE" else 0.0
         self._raw = data
         self._telemetry = decode_state(
-            self.vehicle_id, self._link.frame, stamp_s, received_s, data, self.mode,
-            self._link.link_quality(), self._ground_z_cf,
+            vehicle_id=self.vehicle_id,
+            frame=self._link.frame,
+            stamp_s=stamp_s,
+            received_s=received_s,
+            data=data,
+            mode=self.mode,
+            link_quality=self._link.link_quality(),
+            ground_z_cf=self._ground_z_cf,
         )
         for fut in self._waiters:
             if not fut.done():

@@ -1,20 +1,27 @@
 """MAVLink link: PX4 and ArduPilot vehicles over UDP, TCP or serial.
 
 pymavlink serves as the codec only (the ``ardupilotmega`` v2.0 dialect's message classes, CRC
-tables and ``pack``); framing, transports, routing and timers are ours, in asyncio. ``mavutil``
-is never imported (it keeps global state and reads the dialect from the environment).
+tables and ``pack``); framing, transports, routing and timers are ours. ``mavutil`` is never
+imported (it keeps global state and reads the dialect from the environment).
+
+The protocol state is a sans-IO core driven by explicit times (:mod:`.core`); the asyncio link
+around it (:mod:`.link`, :mod:`.vehicle`, :mod:`.transports`) only moves bytes and times.
 
 Modules, one job each:
-    :mod:`.options`     URI and option parsing (frozen values).
-    :mod:`.transports`  udpin / udpout / tcp / serial byte movers.
-    :mod:`.framing`     frame finding, CRC check, garbage counting.
-    :mod:`.messages`    payload decoders and the packer (pymavlink's tables).
-    :mod:`.frames`      NED <-> ENU, the only place axes are swapped.
-    :mod:`.autopilots`  PX4 and ArduPilot strategies (modes, take-off, offboard/guided).
-    :mod:`.commands`    COMMAND_LONG with ack, retry and timeout.
-    :mod:`.vehicle`     the VehicleHandle: telemetry, commands, set-point stream.
-    :mod:`.link`        the Link: one reader, routing by system id, timers.
-    :mod:`.tlog`        ``.tlog`` writer.
+    :mod:`.options`      URI and option parsing (frozen values).
+    :mod:`.transports`   udpin / udpout / tcp / serial byte movers (asyncio).
+    :mod:`.framing`      frame finding, CRC check, garbage counting.
+    :mod:`.messages`     payload decoders and the packer (pymavlink's tables).
+    :mod:`.coordinates`  NED <-> ENU, the only place axes are swapped.
+    :mod:`.telemetry`    one vehicle's reports decoded into the planning frame.
+    :mod:`.setpoints`    the bounded velocity set-point stream.
+    :mod:`.commands`     COMMAND_LONG with ack, retry and timeout.
+    :mod:`.state`        one vehicle's routing, telemetry, set-point and command state.
+    :mod:`.core`         the sans-IO link: routing by system id, duplicates, timers, outputs.
+    :mod:`.autopilots`   PX4 and ArduPilot strategies (modes, take-off, offboard/guided).
+    :mod:`.vehicle`      the VehicleHandle: telemetry, commands, set points.
+    :mod:`.link`         the Link: transport, clock and timer task around the core.
+    :mod:`.tlog`         ``.tlog`` writer.
 
 Signing: this link neither signs nor checks signatures (signed frames are accepted unchecked
 and counted). pymavlink 2.4.50 records a frame's timestamp *before* verifying its signature;
@@ -25,25 +32,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from links.registry import LinkRegistry, LinkTarget
+from links.base import LinkTarget
+from links.mavlink.link import MavlinkLink
+from links.mavlink.options import SCHEMES, MavlinkOptions
+from links.registry import LinkRegistry
 
-__all__ = ["open_mavlink_link", "register"]
+__all__ = ["SCHEMES", "MavlinkLink", "MavlinkOptions", "open_mavlink_link", "register"]
 
 
-def open_mavlink_link(uri: str, targets: Sequence[LinkTarget], **options: object):
+def open_mavlink_link(uri: str, targets: Sequence[LinkTarget], **options: object) -> MavlinkLink:
     """Registry factory: ``(uri, targets, **options) -> MavlinkLink`` (not started).
 
-    Options: see :class:`links.mavlink.options.MavlinkOptions` (``link_loss_timeout_s``,
-    ``tlog``, ``control_rate_hz``, ``gcs_system_id``, ...). Unknown names raise ValueError.
+    Options: see :class:`links.mavlink.options.MavlinkOptions` (``loss_timeout_s``, ``tlog``,
+    ``control_rate_hz``, ``gcs_system_id``, ``clock``, ...). Unknown names raise ValueError.
     """
-    from links.mavlink.link import MavlinkLink
-    from links.mavlink.options import MavlinkOptions
-
-    return MavlinkLink(uri, list(targets), MavlinkOptions.from_kwargs(options))
+    return MavlinkLink(uri, list(targets), MavlinkOptions.from_options(options))
 
 
 def register(reg: LinkRegistry) -> None:
     """Register ``udpin://``, ``udpout://``, ``tcp://`` and ``serial://``."""
-    from links.mavlink.options import SCHEMES
-
     reg.register(SCHEMES, open_mavlink_link)

@@ -10,7 +10,6 @@ altitude). Arming and disarming are the same on every autopilot and live in the 
 from __future__ import annotations
 
 import abc
-import asyncio
 import contextlib
 import math
 from collections.abc import Awaitable, Callable
@@ -40,16 +39,23 @@ class UnsupportedOperation(Exception):
 class VehicleOps(Protocol):
     """What a strategy may ask of a vehicle handle."""
 
+    vehicle_id: str
+
     async def command(self, command: int, *params: float) -> None:
         """COMMAND_LONG with retries; raises CommandError / CommandTimeout."""
 
-    async def with_zero_velocity_stream(self, lead_s: float, action: Callable[[], Awaitable]):
+    async def with_zero_velocity_stream(
+        self, lead_s: float, action: Callable[[], Awaitable[None]]
+    ) -> None:
         """Stream zero-velocity set points for ``lead_s`` seconds, then run ``action`` while
         still streaming; streaming continues afterwards for the normal keep-alive window."""
 
     @property
     def home_amsl_m(self) -> float | None:
         """Home altitude above mean sea level, m, when the vehicle has reported it."""
+
+    async def wait_home_amsl(self, timeout_s: float) -> float | None:
+        """Home altitude (AMSL, m), waiting up to ``timeout_s`` s for the vehicle to report it."""
 
 
 async def _home_amsl(v: VehicleOps, wait_s: float = 3.0) -> float:
@@ -59,14 +65,11 @@ async def _home_amsl(v: VehicleOps, wait_s: float = 3.0) -> float:
     with contextlib.suppress(CommandError):
         await v.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                         float(mavlink.MAVLINK_MSG_ID_HOME_POSITION))
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + wait_s
-    while v.home_amsl_m is None and loop.time() < deadline:
-        await asyncio.sleep(0.05)
-    if v.home_amsl_m is None:
-        raise CommandError(getattr(v, "vehicle_id", "?"), "MAV_CMD_NAV_TAKEOFF",
+    home = await v.wait_home_amsl(wait_s)
+    if home is None:
+        raise CommandError(v.vehicle_id, "MAV_CMD_NAV_TAKEOFF",
                            "home position unknown (no HOME_POSITION or GLOBAL_POSITION_INT)")
-    return v.home_amsl_m
+    return home
 
 
 class AutopilotStrategy(abc.ABC):

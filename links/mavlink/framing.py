@@ -32,7 +32,7 @@ link does not sign (see the package docstring); ``signed_unverified`` counts the
 from __future__ import annotations
 
 import binascii
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 __all__ = ["Frame", "FrameParser", "ParseCounters", "mcrf4xx"]
@@ -59,9 +59,10 @@ def _mcrf4xx_binascii(data: bytes, crc: int = 0xFFFF) -> int:
     return (_REV8[out & 0xFF] << 8) | _REV8[out >> 8]
 
 
-def _pick_crc():
+def _pick_crc() -> Callable[[bytes, int], int]:
     try:
-        import fastcrc  # pymavlink's own accelerator
+        # Imported here: an optional accelerator (pymavlink's own), with a fallback below.
+        import fastcrc
     except ImportError:  # pragma: no cover - fastcrc ships with pymavlink >= 2.4.41
         return _mcrf4xx_binascii
     return fastcrc.crc16.mcrf4xx

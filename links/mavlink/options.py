@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
 
+from links.clock import Clock
 from links.mavlink.tlog import FrameSink
+from links.registry import schemes_of
 
 __all__ = ["SCHEMES", "Endpoint", "MavlinkOptions", "parse_endpoint"]
 
-SCHEMES = ("udpin", "udpout", "tcp", "serial")
+SCHEMES = schemes_of("links.mavlink")  # udpin, udpout, tcp, serial
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ class MavlinkOptions:
     """Options of a MAVLink link (the ``**options`` of the registry factory).
 
     Attributes:
-        link_loss_timeout_s: a vehicle silent this long is lost (VEHICLE_LOST), s.
+        loss_timeout_s: a vehicle silent this long is lost (VEHICLE_LOST), s.
         tlog: where every frame in and out is logged (:class:`~links.mavlink.tlog.TlogWriter`).
         control_rate_hz: rate of the set-point keep-alive, Hz (>= 5).
         setpoint_keepalive_s: how long the last set point is re-sent after the caller stopped
@@ -85,13 +87,14 @@ class MavlinkOptions:
         message_rates_hz: further message id -> rate requests, Hz.
         heartbeat_period_s: GCS HEARTBEAT period, s.
         command_timeout_s, command_retries, in_progress_timeout_s: see
-            :class:`~links.mavlink.commands.CommandChannel`.
+            :class:`~links.mavlink.commands.CommandTracker`.
         origins: vehicle id -> (3,) world ENU position (m) of that vehicle's local NED origin.
-        clock: monotonic seconds for receive stamps and link-loss timing (default
-            ``time.monotonic``, which is also what asyncio's default loop uses).
+        clock: the :class:`links.clock.Clock` that stamps receive times and drives every timer
+            (heartbeat, keep-alive, link loss, command retries); default
+            :class:`links.clock.LoopClock`, the event loop's monotonic time.
     """
 
-    link_loss_timeout_s: float = 2.0
+    loss_timeout_s: float = 2.0
     tlog: FrameSink | None = None
     control_rate_hz: float = 10.0
     setpoint_keepalive_s: float = 1.0
@@ -105,11 +108,11 @@ class MavlinkOptions:
     command_retries: int = 3
     in_progress_timeout_s: float = 30.0
     origins: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
-    clock: Callable[[], float] | None = None
+    clock: Clock | None = None
 
     def __post_init__(self) -> None:
         positive = (
-            "link_loss_timeout_s",
+            "loss_timeout_s",
             "control_rate_hz",
             "setpoint_keepalive_s",
             "position_rate_hz",
@@ -143,9 +146,18 @@ class MavlinkOptions:
                 )
         if self.tlog is not None and not callable(getattr(self.tlog, "write", None)):
             raise ValueError("option tlog: expected a writer with write(frame: bytes)")
+        if self.clock is not None and not (
+            callable(getattr(self.clock, "now", None))
+            and callable(getattr(self.clock, "sleep_until", None))
+        ):
+            raise ValueError(
+                "option clock: expected a links.clock.Clock (now() and sleep_until(t)), "
+                f"got {self.clock!r}"
+            )
 
     @classmethod
-    def from_kwargs(cls, options: Mapping[str, object]) -> MavlinkOptions:
+    def from_options(cls, options: Mapping[str, object]) -> MavlinkOptions:
+        """Build from the registry factory's keyword options; unknown names raise ValueError."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(options) - known)
         if unknown:

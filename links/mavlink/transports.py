@@ -22,6 +22,7 @@ import logging
 import os
 import socket
 from collections.abc import Hashable
+from types import ModuleType
 from typing import Protocol
 
 from links.mavlink.options import Endpoint
@@ -283,9 +284,10 @@ class TcpTransport(Transport):
             self._transport = None
 
 
-def _import_serial():
+def _import_serial() -> ModuleType:
     try:
-        import serial  # pyserial
+        # Imported here: pyserial is an optional dependency, needed by serial:// links only.
+        import serial
     except ImportError:
         raise SerialUnavailable(
             "serial:// MAVLink links need pyserial, which is not installed "

@@ -19,13 +19,7 @@ from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
 
 from sim.crazyflie import CrazyflieSwarm
-
-
-def run(coro, timeout: float = 60.0):
-    async def bounded():
-        return await asyncio.wait_for(coro, timeout)
-
-    return asyncio.run(bounded())
+from tests.support.aio import run
 
 
 def wait_until(pred: Callable[[], bool], timeout: float, what: str) -> None:

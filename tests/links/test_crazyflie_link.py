@@ -12,16 +12,12 @@ import numpy as np
 import pytest
 
 from links.base import CommandError, CommandTimeout, LandedState, LinkEvent
+from links.clock import ManualClock
 from links.crazyflie import CrazyflieLink, register
 from links.registry import LinkRegistry, LinkTarget, default_registry
 from sim.crazyflie import CrazyflieSwarm
-
-
-def run(coro, timeout: float = 60.0):
-    async def bounded():
-        return await asyncio.wait_for(coro, timeout)
-
-    return asyncio.run(bounded())
+from tests.support.aio import run, until
+from tests.support.net import free_udp_port
 
 
 def open_link(uri: str, vehicle_id: str = "cf1", **options) -> CrazyflieLink:
@@ -51,14 +47,6 @@ class Events:
         await asyncio.wait_for(until(), timeout)
 
 
-async def eventually(pred, timeout: float = 5.0, what: str = "condition") -> None:
-    deadline = asyncio.get_running_loop().time() + timeout
-    while not pred():
-        if asyncio.get_running_loop().time() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
-
-
 async def stream(vehicle, v, seconds: float, rate_hz: float = 20.0) -> None:
     for _ in range(round(seconds * rate_hz)):
         vehicle.set_velocity(np.asarray(v, dtype=float))
@@ -78,6 +66,12 @@ def test_registry_and_options():
         reg.open("udp://127.0.0.1:1", [LinkTarget("a")], keepalive_s=1.0)
     with pytest.raises(ValueError, match="log_period_ms"):
         reg.open("udp://127.0.0.1:1", [LinkTarget("a")], log_period_ms="fast")
+    # The clock option takes a links.clock.Clock (as the MAVLink link's does) or a callable.
+    clock = ManualClock(42.0)
+    link = reg.open("udp://127.0.0.1:1", [LinkTarget("a")], clock=clock)
+    assert isinstance(link, CrazyflieLink) and link.clock() == 42.0
+    with pytest.raises(ValueError, match="option clock"):
+        reg.open("udp://127.0.0.1:1", [LinkTarget("a")], clock=42.0)
 
 
 def test_link_flies_a_crazyflie_and_rides_out_a_planner_stall():
@@ -89,7 +83,7 @@ def test_link_flies_a_crazyflie_and_rides_out_a_planner_stall():
             try:
                 await events.wait(LinkEvent.VEHICLE_SEEN)
                 v = link.vehicles()["cf1"]
-                await eventually(lambda: v.telemetry() is not None, what="telemetry")
+                await until(lambda: v.telemetry() is not None, what="telemetry")
                 tel = v.telemetry()
                 assert tel.position == pytest.approx([11.0, 22.0, 0.0])
                 assert tel.battery_v == pytest.approx(4.2, abs=0.02)
@@ -99,7 +93,7 @@ def test_link_flies_a_crazyflie_and_rides_out_a_planner_stall():
 
                 await v.takeoff(0.5)
                 assert swarm.positions()[0, 2] == pytest.approx(0.5, abs=0.06)
-                await eventually(lambda: v.telemetry().landed == LandedState.IN_AIR)
+                await until(lambda: v.telemetry().landed == LandedState.IN_AIR)
 
                 await v.start_velocity_control()
                 await stream(v, [0.5, 0.0, 0.0], 1.0)
@@ -122,8 +116,8 @@ def test_link_flies_a_crazyflie_and_rides_out_a_planner_stall():
                 s = swarm.status(0)
                 assert not s.motors_on and s.position[2] < 0.05
                 assert s.level_out_events == 0 and s.cut_events == 0
-                await eventually(lambda: v.telemetry().landed == LandedState.ON_GROUND)
-                await eventually(lambda: v.telemetry().position[2] < 0.01, what="on the floor")
+                await until(lambda: v.telemetry().landed == LandedState.ON_GROUND)
+                await until(lambda: v.telemetry().position[2] < 0.01, what="on the floor")
                 c = link.counters()
                 assert c.messages_in > 50 and c.messages_out > 20 and c.extra["log_packets"] > 50
                 assert c.extra["keepalive_resent"] > 0 and c.extra["keepalive_hover"] > 5
@@ -158,7 +152,7 @@ def test_keepalive_survives_a_blocked_event_loop():
         await link.start()
         try:
             v = link.vehicles()["cf1"]
-            await eventually(lambda: v.telemetry() is not None)
+            await until(lambda: v.telemetry() is not None)
             await v.takeoff(0.4)
             await v.start_velocity_control()
             await stream(v, [0.2, 0.0, 0.0], 0.5)
@@ -225,18 +219,18 @@ def test_emergency_stop_disarm_and_refusals():
             await link.start()
             try:
                 v = link.vehicles()["cf1"]
-                await eventually(lambda: v.telemetry() is not None)
+                await until(lambda: v.telemetry() is not None)
                 with pytest.raises(CommandError, match="take off first"):
                     await v.start_velocity_control()
                 with pytest.raises(CommandError, match="not flying"):
                     await v.hold()
                 await v.disarm()
                 assert not swarm.status(0).armed
-                await eventually(lambda: not v.telemetry().armed)
+                await until(lambda: not v.telemetry().armed)
                 with pytest.raises(CommandError, match="cannot fly"):
                     await v.takeoff(0.5)
                 await v.arm()
-                await eventually(lambda: v.telemetry().armed)
+                await until(lambda: v.telemetry().armed)
 
                 await v.takeoff(0.5)
                 await v.start_velocity_control()
@@ -244,12 +238,12 @@ def test_emergency_stop_disarm_and_refusals():
                 await v.emergency_stop()
                 s = swarm.status(0)
                 assert s.locked and not s.motors_on
-                await eventually(lambda: v.telemetry().mode == "EMERGENCY")
-                await eventually(lambda: not v.telemetry().armed)
+                await until(lambda: v.telemetry().mode == "EMERGENCY")
+                await until(lambda: not v.telemetry().armed)
                 v.set_velocity(np.array([1.0, 0.0, 0.0]))  # ignored, never raises
                 with pytest.raises(CommandError, match="emergency"):
                     await v.takeoff(0.5)
-                await eventually(lambda: swarm.positions()[0, 2] == 0.0, what="the fall")
+                await until(lambda: swarm.positions()[0, 2] == 0.0, what="the fall")
             finally:
                 await link.close()
 
@@ -264,9 +258,7 @@ def test_connect_failures_raise_typed_errors():
             with pytest.raises(CommandTimeout, match="no full connection"):
                 await link.start()
             await link.close()
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gone:
-            gone.bind(("127.0.0.1", 0))
-            port = gone.getsockname()[1]
+        port = free_udp_port()  # nobody listens there: ICMP port unreachable
         link = open_link(f"udp://127.0.0.1:{port}", connect_timeout_s=3.0)
         with pytest.raises(CommandError, match="refused"):
             await link.start()
@@ -283,7 +275,7 @@ def test_several_crazyflies_fly_at_once():
             await asyncio.gather(*(link.start() for link in links))
             try:
                 vs = [link.vehicles()[f"cf{i}"] for i, link in enumerate(links)]
-                await eventually(lambda: all(v.telemetry() is not None for v in vs))
+                await until(lambda: all(v.telemetry() is not None for v in vs))
                 await asyncio.gather(*(v.takeoff(0.3 + 0.2 * i) for i, v in enumerate(vs)))
                 assert swarm.positions()[:, 2] == pytest.approx([0.3, 0.5, 0.7], abs=0.06)
                 await asyncio.gather(*(v.start_velocity_control() for v in vs))

@@ -16,14 +16,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.mavlink import framing
+from links.mavlink import MavlinkLink, framing, register
 from links.mavlink.autopilots import PX4, ArduPilotCopter, px4_custom_mode, strategy_for
-from links.mavlink.frames import LocalFrame, enu_to_ned, ned_to_enu, ned_to_enu_xyz
+from links.mavlink.coordinates import LocalFrame, enu_to_ned, ned_to_enu, ned_to_enu_xyz
 from links.mavlink.framing import FrameParser
 from links.mavlink.messages import VELOCITY_ONLY_MASK, Encoder, Inbound, crc_extras
 from links.mavlink.options import MavlinkOptions, parse_endpoint
+from links.mavlink.telemetry import INBOUND_IDS, RateMeter
 from links.mavlink.tlog import TlogWriter
-from links.mavlink.vehicle import INBOUND_IDS, RateMeter
 from links.registry import LinkRegistry, LinkTarget
 
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
@@ -226,7 +226,7 @@ def test_inbound_decoders_agree_with_pymavlink(v1: bool) -> None:
 
 
 def test_local_position_wire_order() -> None:
-    # MavlinkVehicle.on_local_position unpacks positionally; pin the order it assumes.
+    # TelemetryState.on_local_position unpacks positionally; pin the order it assumes.
     assert mavlink.MAVLink_local_position_ned_message.ordered_fieldnames == [
         "time_boot_ms",
         "x",
@@ -351,22 +351,25 @@ def test_options_validation() -> None:
     with pytest.raises(ValueError, match="control_rate_hz"):
         MavlinkOptions(control_rate_hz=2)
     with pytest.raises(ValueError, match="unknown MAVLink link option"):
-        MavlinkOptions.from_kwargs({"link_los_timeout_s": 1})
+        MavlinkOptions.from_options({"los_timeout_s": 1})
     with pytest.raises(ValueError, match="gcs_system_id"):
         MavlinkOptions(gcs_system_id=0)
     with pytest.raises(ValueError, match="tlog"):
         MavlinkOptions(tlog=object())  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="option clock"):
+        MavlinkOptions(clock=lambda: 0.0)  # type: ignore[arg-type]
+    # One name for the link-loss timeout in both links: the old MAVLink spelling is gone.
+    with pytest.raises(ValueError, match=r"unknown MAVLink link option.*link_loss_timeout_s"):
+        MavlinkOptions.from_options({"link_loss_timeout_s": 1.0})
+    assert MavlinkOptions.from_options({"loss_timeout_s": 1.5}).loss_timeout_s == 1.5
 
 
 def test_registry_factory() -> None:
-    from links.mavlink import register
-    from links.mavlink.link import MavlinkLink
-
     reg = LinkRegistry()
     register(reg)
     assert set(reg.factories) == {"udpin", "udpout", "tcp", "serial"}
-    link = reg.open("udpin://127.0.0.1:0", [LinkTarget("a", 1)], link_loss_timeout_s=0.5)
-    assert isinstance(link, MavlinkLink) and link.options.link_loss_timeout_s == 0.5
+    link = reg.open("udpin://127.0.0.1:0", [LinkTarget("a", 1)], loss_timeout_s=0.5)
+    assert isinstance(link, MavlinkLink) and link.options.loss_timeout_s == 0.5
     with pytest.raises(ValueError, match="system_id"):
         reg.open("udpin://127.0.0.1:0", [LinkTarget("a")])
     with pytest.raises(ValueError, match="share system id"):

@@ -22,17 +22,19 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from links.base import CommandError, CommandTimeout, LandedState, LinkEvent
+from links.clock import ManualClock
 from links.mavlink import open_mavlink_link
 from links.mavlink.autopilots import px4_custom_mode
 from links.mavlink.link import MavlinkLink
 from links.mavlink.tlog import TlogWriter
 from links.mavlink.transports import SerialUnavailable
 from links.registry import LinkTarget
+from tests.support.aio import run, until
 
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 FAST = dict(
-    link_loss_timeout_s=0.5,
+    loss_timeout_s=0.5,
     command_timeout_s=0.2,
     command_retries=2,
     offboard_lead_s=0.2,
@@ -40,22 +42,6 @@ FAST = dict(
     control_rate_hz=10.0,
     heartbeat_period_s=0.2,
 )
-
-
-def run(coro, timeout: float = 30.0):
-    async def bounded():
-        return await asyncio.wait_for(coro, timeout)
-
-    return asyncio.run(bounded())
-
-
-async def until(pred: Callable[[], object], timeout: float = 5.0, what: str = "") -> None:
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    while not pred():
-        if loop.time() > deadline:
-            raise AssertionError(f"timed out waiting for {what or pred}")
-        await asyncio.sleep(0.01)
 
 
 class Peer:
@@ -315,9 +301,66 @@ def test_several_vehicles_unknown_and_duplicate_ids() -> None:
     run(scenario())
 
 
-def test_link_loss_and_back() -> None:
+async def drained(link: MavlinkLink, peer: Peer) -> None:
+    """Return once the link has handled everything ``peer`` sent so far: a frame from a system
+    id nobody serves, sent last on the same socket, has been counted (UDP on loopback keeps a
+    socket's datagrams in order)."""
+    stranger = mavlink.MAVLink(None, srcSystem=99, srcComponent=1)
+    before = link.counters().dropped_unknown_source
+    peer.out(bytes(stranger.heartbeat_encode(2, 12, 0, 0, 4, 3).pack(stranger)))
+    await until(lambda: link.counters().dropped_unknown_source > before, what="the barrier")
+
+
+def say_hello(peer: Peer) -> None:
+    for msg in peer.slow_telemetry() + peer.telemetry(0):
+        peer.send(msg)
+
+
+def test_link_loss_and_back_on_a_driven_clock() -> None:
+    """Link loss is judged on the link's clock: while that clock stands still nothing is lost,
+    however long the peer is quiet; past the timeout the vehicle is lost once, and the next
+    frame brings it back (and its message rates are asked for again)."""
+
     async def scenario():
-        link = make_link([LinkTarget("a", 1)], link_loss_timeout_s=0.3)
+        clock = ManualClock(100.0)
+        link = make_link([LinkTarget("a", 1)], loss_timeout_s=0.5, clock=clock)
+        rec = Recorder(link)
+        peer = Peer(1)
+        async with link, udp_peer(peer, link.local_address, stream=False):
+            h = link.vehicles()["a"]
+            say_hello(peer)
+            await until(lambda: h.telemetry() and h.telemetry().position is not None)
+            await until(lambda: peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL))
+            await drained(link, peer)
+            assert h.connected() and rec.count(LinkEvent.VEHICLE_SEEN, "a") == 1
+            # 0.4 s of silence on the link's clock: within the 0.5 s timeout.
+            await clock.run_for(0.4, step=0.05)
+            assert h.connected() and rec.count(LinkEvent.VEHICLE_LOST) == 0
+            # Past it: lost, once, however much longer the silence lasts.
+            await clock.run_for(0.3, step=0.05)
+            await until(lambda: rec.count(LinkEvent.VEHICLE_LOST, "a") == 1, what="lost")
+            assert not h.connected()
+            assert h.telemetry().link_quality == 0.0
+            await clock.run_for(5.0, step=0.1)
+            assert rec.count(LinkEvent.VEHICLE_LOST) == 1 and rec.count(LinkEvent.VEHICLE_BACK) == 0
+            n_interval = len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL))
+            # One frame brings it back, with no clock movement needed.
+            say_hello(peer)
+            await until(lambda: rec.count(LinkEvent.VEHICLE_BACK, "a") == 1, what="back")
+            assert h.connected()
+            kinds = [e for _, e, _ in rec.events]
+            assert kinds == [LinkEvent.VEHICLE_SEEN, LinkEvent.VEHICLE_LOST, LinkEvent.VEHICLE_BACK]
+            # Rates are asked for again (the vehicle may have rebooted).
+            await until(
+                lambda: len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) > n_interval
+            )
+
+    run(scenario())
+
+
+def test_link_loss_and_back_in_real_time() -> None:
+    async def scenario():
+        link = make_link([LinkTarget("a", 1)], loss_timeout_s=0.3)
         rec = Recorder(link)
         peer = Peer(1)
         async with link, udp_peer(peer, link.local_address):
@@ -326,25 +369,14 @@ def test_link_loss_and_back() -> None:
             peer.silent = True
             await until(lambda: rec.count(LinkEvent.VEHICLE_LOST, "a") >= 1)
             assert not h.connected()
-            await until(lambda: h.telemetry().link_quality == 0.0)
-            n_interval = len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL))
             peer.silent = False
-            await until(h.connected)
+            await until(lambda: rec.count(LinkEvent.VEHICLE_BACK, "a") >= 1)
             # (A loaded machine may stall the peer past the short timeout again: LOST and BACK
-            # alternate, always in pairs, never two of a kind in a row.)
-            await until(
-                lambda: (
-                    rec.count(LinkEvent.VEHICLE_BACK, "a") == rec.count(LinkEvent.VEHICLE_LOST, "a")
-                )
-            )
+            # alternate, never two of a kind in a row.)
             kinds = [
                 e for _, e, _ in rec.events if e in (LinkEvent.VEHICLE_LOST, LinkEvent.VEHICLE_BACK)
             ]
             assert all(x != y for x, y in itertools.pairwise(kinds))
-            # Rates are asked for again (the vehicle may have rebooted).
-            await until(
-                lambda: len(peer.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)) > n_interval
-            )
 
     run(scenario())
 
@@ -551,21 +583,34 @@ def test_command_before_vehicle_seen_fails_clearly() -> None:
 
 
 def test_setpoint_keepalive_is_bounded() -> None:
+    """On the link's (driven) clock: the last set point is re-sent at the control rate for
+    ``setpoint_keepalive_s`` after the planner's last one, then never again."""
+
     async def scenario():
-        link = make_link([LinkTarget("a", 1)], setpoint_keepalive_s=0.6, control_rate_hz=10.0)
+        clock = ManualClock(50.0)
+        link = make_link(
+            [LinkTarget("a", 1)], setpoint_keepalive_s=0.6, control_rate_hz=10.0, clock=clock
+        )
         peer = Peer(1)
-        async with link, udp_peer(peer, link.local_address):
+        async with link, udp_peer(peer, link.local_address, stream=False):
             h = link.vehicles()["a"]
+            say_hello(peer)
             await until(h.connected)
             h.set_velocity(np.array([0.0, 0.5, 0.0]))
-            await until(lambda: peer.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
-            # The planner goes quiet: the link re-sends for a while, then stops.
-            await until(lambda: not h.streaming(), timeout=5.0)
-            sent = len(peer.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
-            assert sent >= 3  # 10 Hz over 0.6 s, with plenty of slack for a busy machine
-            assert all(m.vx == 0.5 for m in peer.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
-            await asyncio.sleep(0.3)
-            assert len(peer.sent_of("SET_POSITION_TARGET_LOCAL_NED")) == sent
+            assert h.setpoints_sent == 1 and h.streaming()  # out at once
+            await clock.run_for(0.5, step=0.05)
+            assert h.streaming() and h.setpoints_sent >= 4  # re-sent at ~10 Hz
+            # The planner stays quiet: past the window the stream stops...
+            await clock.run_for(0.3, step=0.05)
+            await until(lambda: not h.streaming(), what="the stream to stop")
+            sent = h.setpoints_sent
+            assert sent <= 8  # 1 + at most one per 0.1 s control period of the 0.6 s window
+            # ... for good.
+            await clock.run_for(3.0, step=0.05)
+            assert h.setpoints_sent == sent and not h.streaming()
+            sps = "SET_POSITION_TARGET_LOCAL_NED"
+            await until(lambda: len(peer.sent_of(sps)) == sent, what="every set point to arrive")
+            assert all(m.vx == 0.5 for m in peer.sent_of(sps))  # north, as set
 
     run(scenario())
 
@@ -667,7 +712,7 @@ def test_tcp_reassembles_and_reconnects() -> None:
                 await until(lambda: h.telemetry() and h.telemetry().position is not None)
                 await h.arm()
                 srv.writers[0].close()  # the far end drops the connection
-                await until(lambda: len(srv.writers) == 2, timeout=10.0, what="reconnect")
+                await until(lambda: len(srv.writers) == 2, timeout_s=10.0, what="reconnect")
                 # (The reconnect is quicker than the link-loss timeout: no LOST event needed.)
                 assert rec.count(LinkEvent.VEHICLE_LOST) == rec.count(LinkEvent.VEHICLE_BACK)
                 await h.disarm()  # over the new connection

@@ -15,34 +15,16 @@ import time
 from collections import deque
 
 import numpy as np
-import pytest
 from pymavlink.dialects.v20 import common as mavlink_common
 
 from links.base import CommandError, LandedState, LinkEvent
 from links.mavlink import open_mavlink_link
 from links.mavlink.link import MavlinkLink
 from links.registry import LinkTarget
+from sim.mavlink.swarm import SimSwarm
+from tests.support.aio import run, until
 
-sim_swarm = pytest.importorskip("sim.mavlink.swarm")
-SimSwarm = sim_swarm.SimSwarm
-
-OPTIONS = dict(link_loss_timeout_s=1.0, command_timeout_s=0.3, command_retries=3)
-
-
-def run(coro, timeout: float = 60.0):
-    async def bounded():
-        return await asyncio.wait_for(coro, timeout)
-
-    return asyncio.run(bounded())
-
-
-async def until(pred, timeout: float = 10.0, what: str = "") -> None:
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    while not pred():
-        if loop.time() > deadline:
-            raise AssertionError(f"timed out waiting for {what or pred}")
-        await asyncio.sleep(0.02)
+OPTIONS = dict(loss_timeout_s=1.0, command_timeout_s=0.3, command_retries=3)
 
 
 async def patiently(action, what: str, timeout: float = 10.0) -> None:
@@ -129,7 +111,7 @@ def test_two_vehicles_fly_on_one_port() -> None:
                         a.telemetry().landed == LandedState.ON_GROUND
                         and b.telemetry().landed == LandedState.ON_GROUND
                     ),
-                    timeout=15.0,
+                    timeout_s=15.0,
                     what="landing",
                 )
                 assert pos(a)[2] < 0.1 and pos(b)[2] < 0.1
@@ -254,7 +236,7 @@ def test_fuzz_while_flying() -> None:
                     await a.land()
                     await until(
                         lambda: a.telemetry().landed == LandedState.ON_GROUND,
-                        timeout=15.0,
+                        timeout_s=15.0,
                         what="landing",
                     )
                     recorder.cancel()

@@ -1,0 +1,110 @@
+"""One vehicle of a MAVLink link, as the link core keeps it: who owns its system id, what it
+reported, the set points it follows and the commands in flight to it (pure state: times are
+passed in, seconds on the link's clock).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable
+
+import numpy as np
+
+from links.base import VehicleTelemetry
+from links.mavlink.commands import Attempt, CommandTracker, Finished
+from links.mavlink.coordinates import LocalFrame
+from links.mavlink.messages import Inbound, mavlink
+from links.mavlink.options import MavlinkOptions
+from links.mavlink.setpoints import SetpointStream
+from links.mavlink.telemetry import Decoder, RateMeter, TelemetryState
+
+__all__ = ["Address", "VehicleState"]
+
+Address = Hashable  # where bytes came from or go to, as the transport names it
+
+
+class VehicleState:
+    """One vehicle of the link: who owns its system id, its telemetry, set points, commands."""
+
+    def __init__(
+        self,
+        *,
+        vehicle_id: str,
+        system_id: int,
+        options: MavlinkOptions,
+        inbound: dict[int, Inbound],
+        command_out: list[Attempt | Finished],
+        created_s: float,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.system_id = system_id
+        self.created_s = created_s  # zero of the set points' time_boot_ms
+        self._loss_timeout_s = options.loss_timeout_s
+        self._gcs_system_id = options.gcs_system_id
+        # Routing: the source that is this vehicle's autopilot.
+        self.owner_addr: Address | None = None
+        self.owner_comp: int | None = None
+        self.rogues: set[tuple[Address, int]] = set()
+        self.last_heard = -math.inf
+        self.lost = False
+        origin = np.asarray(options.origins.get(vehicle_id, (0.0, 0.0, 0.0)))
+        self.telemetry = TelemetryState(
+            vehicle_id, LocalFrame(origin), inbound, options.offboard_lead_s
+        )
+        self.setpoints = SetpointStream(
+            vehicle_id, options.control_rate_hz, options.setpoint_keepalive_s
+        )
+        self.commands = CommandTracker(
+            vehicle_id,
+            command_out,
+            timeout_s=options.command_timeout_s,
+            retries=options.command_retries,
+            in_progress_timeout_s=options.in_progress_timeout_s,
+        )
+        self.expected_position_hz = options.position_rate_hz
+        self._peak_position_hz = 0.0
+        self._snapshot: VehicleTelemetry | None = None
+        self._snapshot_at = -math.inf
+        self._ack = inbound[mavlink.MAVLINK_MSG_ID_COMMAND_ACK]
+        self.dispatch: dict[int, Decoder] = self.telemetry.decoders()
+        self.dispatch[mavlink.MAVLINK_MSG_ID_COMMAND_ACK] = self._on_command_ack
+
+    def _on_command_ack(self, payload: bytes, now: float) -> bool:
+        v = self._ack.decode(payload)
+        s = self._ack.slots
+        if v[s["target_system"]] not in (0, self._gcs_system_id):
+            return False  # an answer to another GCS
+        self.commands.on_ack(v[s["command"]], v[s["result"]], v[s["progress"]], now)
+        return False
+
+    def link_quality(self, now: float) -> float:
+        """Share of the expected LOCAL_POSITION_NED samples that arrived in the last second."""
+        rate = self.telemetry.position_rate.rate(now)
+        if rate is None:
+            return 1.0 if now - self.last_heard <= self._loss_timeout_s else 0.0
+        if rate > self._peak_position_hz:
+            self._peak_position_hz = rate
+        expected = self.expected_position_hz or max(self._peak_position_hz, 1.0)
+        return min(1.0, rate / expected)
+
+    def build(self, now: float) -> VehicleTelemetry:
+        snap = self.telemetry.snapshot(self.link_quality(now))
+        self._snapshot = snap
+        self._snapshot_at = now
+        return snap
+
+    def changed(self) -> None:
+        self._snapshot = None
+
+    def snapshot(self, now: float) -> VehicleTelemetry | None:
+        """The newest snapshot (rebuilt when older than a rate bucket), None before the vehicle
+        was heard."""
+        if self.owner_addr is None:
+            return None
+        snap = self._snapshot
+        if snap is None or now - self._snapshot_at > RateMeter.BUCKET_S:
+            snap = self.build(now)
+        return snap
+
+    def connected(self, now: float) -> bool:
+        return self.owner_addr is not None and now - self.last_heard <= self._loss_timeout_s
