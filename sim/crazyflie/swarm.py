@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from links.clock import Clock, LoopClock
 from sim.crazyflie.battery import Battery, BatteryParams
 from sim.crazyflie.dynamics import SwarmDynamics
 from sim.crazyflie.firmware import CrazyflieFirmware
@@ -33,7 +33,7 @@ from sim.crazyflie.hl_planner import PlanState
 __all__ = ["DEFAULT_BASE_PORT", "CrazyflieSwarm", "VehicleStatus"]
 
 DEFAULT_BASE_PORT = 19850
-Clock = Callable[[], float]
+LATE_RESET_S = 0.1  # a tick this late restarts the schedule from now instead of catching up
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,8 @@ class CrazyflieSwarm:
         positions: (N, 3) initial positions, m, world ENU (on the floor: z = 0).
         host: address to bind.
         base_port: first UDP port (vehicle i gets ``base_port + i``); 0 = OS-assigned ports.
-        clock: monotonic seconds; ``time.monotonic`` by default.
+        clock: the time source (s); :class:`~links.clock.LoopClock` by default (the asyncio
+            loop's time, ``time.monotonic`` on the default loop).
         physics_hz: physics and control rate.
         battery_soc: initial state of charge, scalar or (N,).
     """
@@ -97,12 +98,12 @@ class CrazyflieSwarm:
         self.n = len(pos)
         self.host = host
         self.base_port = base_port
-        self._clock: Clock = clock or time.monotonic
+        self._clock: Clock = clock or LoopClock()
         self.dt = 1.0 / physics_hz
         self.dynamics = SwarmDynamics(pos, self.dt)
         self.flight = FlightCore(self.n, timing)
         self.battery = Battery(self.n, battery_soc, battery)
-        self._t = self._clock()
+        self._t = self._clock.now()
         self.firmwares = [
             CrazyflieFirmware(i, self.flight, self.dynamics, self.battery, self._t)
             for i in range(self.n)
@@ -133,7 +134,7 @@ class CrazyflieSwarm:
         except OSError:
             await self.close()
             raise
-        self._t = self._clock()
+        self._t = self._clock.now()
         self._task = asyncio.create_task(self._run(), name="crazyflie-sim-physics")
 
     async def close(self) -> None:
@@ -208,7 +209,7 @@ class CrazyflieSwarm:
     def _on_datagram(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
         if self._silenced[i]:
             return
-        replies = self.firmwares[i].handle(data, self._clock())
+        replies = self.firmwares[i].handle(data, self._clock.now())
         tr = self._transports[i]
         if tr is None:
             return
@@ -242,11 +243,11 @@ class CrazyflieSwarm:
                 tr.sendto(pkt, peer)
 
     async def _run(self) -> None:
-        next_t = self._clock()
+        next_t = self._clock.now()
         while True:
-            self.advance(self._clock())
+            self.advance(self._clock.now())
             next_t += self.dt
-            delay = next_t - self._clock()
-            if delay < -0.1:
-                next_t = self._clock()
-            await asyncio.sleep(max(delay, 0.0))
+            now = self._clock.now()
+            if next_t < now - LATE_RESET_S:
+                next_t = now
+            await self._clock.sleep_until(next_t)

@@ -4,25 +4,27 @@ Layers, innermost first (each usable and testable alone):
 
 - :mod:`.physics` — the plant: Eq. (8) via ``sim.vehicle_model``, heading, battery (pure).
 - :mod:`.control` — PX4-style position/velocity controller, vectorized over vehicles (pure).
-- :mod:`.vehicle` — one vehicle's commander/navigator: MAVLink message + time -> messages.
-- :mod:`.telemetry` — PX4's telemetry messages built from the plant state.
+- :mod:`.replies` — what a vehicle sends back (message lists, STATUSTEXT); a leaf.
+- :mod:`.vehicle` — one vehicle's commander/navigator: state, periodic logic, control targets.
+- :mod:`.telemetry` — PX4's telemetry messages built from the plant state and the vehicle.
+- :mod:`.commands` — message and command handlers: MAVLink message + time -> replies.
 - :mod:`.core` — :class:`SwarmCore`: all of the above for N vehicles, driven by explicit times.
-- :mod:`.swarm` — :class:`SimSwarm`: the core on asyncio UDP sockets and a clock.
+- :mod:`.swarm` — :class:`SimSwarm`: the core on asyncio UDP sockets and a
+  :class:`links.clock.Clock`.
 - :mod:`.cli` — ``gcs sim``: :func:`run_sim`, :func:`main`.
 
-World frame: ENU metres, shared by all vehicles; the wire is NED (converted in :mod:`.frames`).
+World frame: ENU metres, shared by all vehicles; the wire is NED (converted in :mod:`.coordinates`).
 """
 
 from .cli import SimOptions, add_sim_arguments, main, run_sim
+from .coordinates import GeoOrigin
 from .core import SwarmCore
-from .frames import GeoOrigin
-from .swarm import Endpoint, MonotonicClock, SimSwarm
+from .swarm import Endpoint, SimSwarm
 from .vehicle import Px4Vehicle
 
 __all__ = [
     "Endpoint",
     "GeoOrigin",
-    "MonotonicClock",
     "Px4Vehicle",
     "SimOptions",
     "SimSwarm",

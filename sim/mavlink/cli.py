@@ -1,8 +1,8 @@
 """``gcs sim``: run simulated PX4 multicopters until Ctrl-C.
 
-The lead wires this into the ``gcs`` CLI with :func:`add_sim_arguments` (on a subparser) and
-:func:`run_sim` (on the parsed options); :func:`main` is the same thing standalone
-(``python -m sim.mavlink --vehicles 5``).
+The ``gcs`` CLI builds its ``sim`` subcommand from :func:`add_sim_arguments` (the options, on a
+subparser) and :func:`run_sim` (run on the parsed options); :func:`main` is the same thing
+standalone (``python -m sim.mavlink --vehicles 5``).
 """
 
 from __future__ import annotations

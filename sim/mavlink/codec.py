@@ -11,13 +11,14 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["Encoder", "FrameParser", "ParseCounters"]
+__all__ = ["DatagramParser", "ParseCounters", "VehicleEncoder"]
 
 GCS_PLACEHOLDER_SYSTEM = 255
 
 
-class Encoder:
-    """Packs messages as MAVLink 2 frames from (system_id, component_id), with its own sequence."""
+class VehicleEncoder:
+    """Packs messages as MAVLink 2 frames sent by one vehicle (system_id, component_id), with
+    that vehicle's own sequence number."""
 
     def __init__(self, system_id: int, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
@@ -38,8 +39,8 @@ class ParseCounters:
     resets: int = 0
 
 
-class FrameParser:
-    """Parses datagrams into messages; never raises on bad input."""
+class DatagramParser:
+    """Parses one UDP datagram at a time into messages; never raises on bad input."""
 
     def __init__(self) -> None:
         self.counters = ParseCounters()

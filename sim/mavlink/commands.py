@@ -1,40 +1,52 @@
 """How a simulated PX4 vehicle answers MAVLink: message handlers and command handlers.
 
-Each handler takes the vehicle, the decoded message (or a command's seven parameters), the time
-and the plant's truth, changes the vehicle through its small internal API (``enter``, ``arm``,
-``disarm``, ``request_mode``, ``mark_dirty``) and returns what to send back. Commands end with a
-COMMAND_ACK carrying an honest MAV_RESULT; refusals say why in a STATUSTEXT, as PX4's do.
+:func:`handle_message` is the entry point: it drops what is not addressed to the vehicle, runs
+the handler for the message type, and lets the vehicle rewrite its control targets. Each handler
+takes the vehicle, the decoded message (or a command's seven parameters), the time (s) and the
+plant's truth, changes the vehicle through its small API (``enter``, ``arm``, ``disarm``,
+``request_mode``, ``mark_dirty``) and returns what to send back. Commands end with a COMMAND_ACK
+carrying an honest MAV_RESULT; refusals say why in a STATUSTEXT, as PX4's do.
+
+Dependencies run one way: this module uses :class:`~sim.mavlink.vehicle.Px4Vehicle` and
+:mod:`.telemetry`; neither of them imports it.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from .params import decode_wire_value
 from .px4 import NavState, nav_state_from_custom
+from .replies import Out, Result, statustext
 from .setpoints import parse_local_ned
 from .telemetry import autopilot_version, home_position
+from .vehicle import Px4Vehicle, Truth
 
-if TYPE_CHECKING:
-    from .vehicle import Px4Vehicle, Truth
-
-__all__ = ["COMMANDS", "MESSAGES", "ack", "run_command", "statustext"]
+__all__ = ["COMMANDS", "MESSAGES", "ack", "handle_message", "run_command"]
 
 M = mavlink
-Out = list[M.MAVLink_message]
-Result = tuple[int, Out]  # MAV_RESULT and the messages to send before the COMMAND_ACK
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
 MAX_ALTITUDE_M = 100_000.0  # beyond this an altitude is nonsense (and overflows int32 mm)
 
 
-def statustext(severity: int, text: str) -> M.MAVLink_statustext_message:
-    """STATUSTEXT (at most 50 characters, as one chunk)."""
-    return M.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+def handle_message(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
+    """Vehicle ``v``'s replies to one message from the ground arriving at ``now`` (s), possibly
+    none; messages for another system or component are counted and dropped."""
+    handler = MESSAGES.get(msg.get_type())
+    if handler is None:
+        return []
+    target_system = getattr(msg, "target_system", 0)
+    target_component = getattr(msg, "target_component", 0)
+    if target_system not in (0, v.system_id) or target_component not in (0, v.component_id):
+        v.counters.not_for_me += 1
+        return []
+    out = handler(v, msg, now, truth)
+    v.apply_targets(truth)
+    return out
 
 
 def _param_name(raw: object) -> str:
@@ -50,7 +62,8 @@ def _finite(value: float, default: float = math.nan) -> float:
 def ack(command: int, result: int, msg: M.MAVLink_message) -> M.MAVLink_message:
     """COMMAND_ACK addressed to whoever sent ``msg``."""
     return M.MAVLink_command_ack_message(
-        command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        command=command, result=result, progress=0, result_param2=0,
+        target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
     )
 
 
@@ -257,7 +270,6 @@ def cmd_request_capabilities(v: Px4Vehicle, p: list[float], now: float, truth: T
 
 def cmd_get_home(v: Px4Vehicle, p: list[float], now: float, truth: Truth) -> Result:
     return M.MAV_RESULT_ACCEPTED, [home_position(v)]
-
 
 
 MESSAGES: dict[str, Callable[[Px4Vehicle, M.MAVLink_message, float, Truth], Out]] = {

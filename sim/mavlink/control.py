@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .frames import wrap_pi
+from .coordinates import wrap_pi
 from .physics import PlantCommand, PlantState
 
 __all__ = ["ControlGains", "ControlTargets", "control"]

@@ -19,8 +19,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim.vehicle_model import ModelParams
 
+from .commands import handle_message
 from .control import ControlGains, ControlTargets, control
-from .frames import GeoOrigin
+from .coordinates import GeoOrigin
 from .params import ParamTable
 from .physics import BatteryParams, Plant, PlantState
 from .telemetry import DEFAULT_RATES_HZ, STREAM_IDS, Snapshot, build, snapshot
@@ -142,7 +143,7 @@ class SwarmCore:
         self, i: int, msg: mavlink.MAVLink_message, now: float
     ) -> list[mavlink.MAVLink_message]:
         """Vehicle ``i``'s replies to ``msg`` arriving at ``now``."""
-        return self.vehicles[i].handle(msg, now, self.truth(i))
+        return handle_message(self.vehicles[i], msg, now, self.truth(i))
 
     def advance(self, now: float) -> list[tuple[int, mavlink.MAVLink_message]]:
         """Step physics to ``now``, run the vehicles' logic, return the telemetry due."""

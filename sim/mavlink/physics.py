@@ -14,7 +14,7 @@ import numpy as np
 
 from sim.vehicle_model import ModelParams, VehicleModel, VehicleState3
 
-from .frames import GRAVITY, wrap_pi
+from .coordinates import GRAVITY, wrap_pi
 
 __all__ = ["BatteryParams", "Plant", "PlantCommand", "PlantState", "battery_voltage"]
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .frames import heading_from_yaw, ned_to_enu, yaw_from_heading
+from .coordinates import heading_from_yaw, ned_to_enu, yaw_from_heading
 
 __all__ = ["Setpoint", "parse_local_ned"]
 
@@ -96,4 +96,5 @@ def parse_local_ned(
     yaw_rate = math.nan
     if not mask & _YAW_RATE_BIT and math.isfinite(msg.yaw_rate):
         yaw_rate = -float(msg.yaw_rate)  # NED (clockwise) -> ENU (counter-clockwise)
-    return Setpoint(ned_to_enu(pos), ned_to_enu(vel), ned_to_enu(acc), yaw, yaw_rate, now)
+    return Setpoint(position=ned_to_enu(pos), velocity=ned_to_enu(vel), accel=ned_to_enu(acc),
+                    yaw=yaw, yaw_rate=yaw_rate, received_s=now)

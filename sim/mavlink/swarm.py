@@ -18,40 +18,23 @@ import asyncio
 import contextlib
 import logging
 import struct
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, cast
+from typing import Any, cast
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .codec import Encoder, FrameParser
+from links.clock import Clock, LoopClock
+
+from .codec import DatagramParser, VehicleEncoder
 from .core import SwarmCore
 from .vehicle import Px4Vehicle
 
-__all__ = ["Clock", "Endpoint", "MonotonicClock", "SimSwarm", "SwarmCounters", "port_plan"]
+__all__ = ["Endpoint", "SimSwarm", "SwarmCounters", "port_plan"]
 
 log = logging.getLogger(__name__)
 MAX_DATAGRAM = 1400
-
-
-class Clock(Protocol):
-    """Time source: ``now()`` in seconds (monotonic), ``sleep_until(t)`` waits until then."""
-
-    def now(self) -> float: ...
-
-    async def sleep_until(self, t: float) -> None: ...
-
-
-class MonotonicClock:
-    """The real clock: ``time.monotonic`` and ``asyncio.sleep``."""
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    async def sleep_until(self, t: float) -> None:
-        await asyncio.sleep(max(0.0, t - time.monotonic()))
 
 
 @dataclass(frozen=True)
@@ -109,7 +92,7 @@ class _Socket(asyncio.DatagramProtocol):
         self.swarm = swarm
         self.rows = rows
         self.remote = remote
-        self.parser = FrameParser()
+        self.parser = DatagramParser()
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -139,6 +122,11 @@ class SimSwarm:
     ``positions`` are start positions, (N, 3) m world ENU. LOCAL_POSITION_NED is that same world
     frame in NED, so all vehicles share one origin. ``core_options`` go to :class:`SwarmCore`
     (``params``, ``position_ready_s``, ``charge``, ``origin``, ``floor_z``, ...).
+
+    ``clock`` is the time source (s): :class:`~links.clock.LoopClock` by default, the asyncio
+    loop's time (``time.monotonic`` on the default loop); a :class:`~links.clock.ManualClock`
+    lets a test move simulated time itself. The clock paces the physics ticks and stamps every
+    message handed to the core; sockets stay real.
     """
 
     def __init__(
@@ -158,7 +146,7 @@ class SimSwarm:
         clock: Clock | None = None,
         **core_options: Any,
     ) -> None:
-        self.clock: Clock = clock or MonotonicClock()
+        self.clock: Clock = clock or LoopClock()
         self.core = SwarmCore(
             positions, system_ids, start_s=self.clock.now(), physics_hz=physics_hz,
             telemetry_hz=telemetry_hz, **core_options,
@@ -178,7 +166,7 @@ class SimSwarm:
                                  f"({n} vehicle(s) need one port each from the base port)")
         self._tick = 1.0 / (tick_hz or physics_hz)
         self.counters = SwarmCounters()
-        self._encoders = [Encoder(sid) for sid in self.core.system_ids]
+        self._encoders = [VehicleEncoder(sid) for sid in self.core.system_ids]
         self._silent = np.zeros(n, dtype=bool)
         self._sockets: list[_Socket] = []
         self._socket_of: list[_Socket] = []
@@ -246,7 +234,8 @@ class SimSwarm:
             else:
                 host = "127.0.0.1" if self.local_host in ("0.0.0.0", "") else self.local_host
                 uri = f"udpout://{host}:{local_port}"
-            out.append(Endpoint(sid, self.local_host, local_port, self.gcs_host, gcs_port, uri))
+            out.append(Endpoint(system_id=sid, local_host=self.local_host, local_port=local_port,
+                                gcs_host=self.gcs_host, gcs_port=gcs_port, uri=uri))
         return out
 
     def vehicle(self, system_id: int) -> Px4Vehicle:

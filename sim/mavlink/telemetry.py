@@ -2,23 +2,20 @@
 
 :func:`snapshot` converts the whole swarm's plant state once per tick into wire units and frames
 (NED, millidegrees, centimetres...), vectorized; :func:`build` then makes one message for one
-vehicle. The frame conversion itself lives in :mod:`sim.mavlink.frames`.
+vehicle. The frame conversion itself lives in :mod:`sim.mavlink.coordinates`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .frames import GeoOrigin, attitude_from_accel, enu_to_ned
+from .coordinates import GeoOrigin, attitude_from_accel, enu_to_ned
 from .physics import Plant, PlantState
-
-if TYPE_CHECKING:
-    from .vehicle import Px4Vehicle
+from .vehicle import Px4Vehicle
 
 __all__ = [
     "DEFAULT_RATES_HZ",
@@ -212,31 +209,31 @@ def build(
         vel = snap.vel_ned[i] * 100.0
         home_alt_mm = (v.origin.alt_m + v.home[2]) * 1000.0
         return M.MAVLink_global_position_int_message(
-            snap.time_boot_ms,
-            _i32(snap.lat_e7[i]),
-            _i32(snap.lon_e7[i]),
-            _i32(snap.alt_mm[i]),
-            _i32(snap.alt_mm[i] - home_alt_mm),
-            _clamp_int(vel[0], -32768, 32767),
-            _clamp_int(vel[1], -32768, 32767),
-            _clamp_int(vel[2], -32768, 32767),
-            _cdeg(float(snap.attitude[i, 2])),
+            time_boot_ms=snap.time_boot_ms,
+            lat=_i32(snap.lat_e7[i]),
+            lon=_i32(snap.lon_e7[i]),
+            alt=_i32(snap.alt_mm[i]),
+            relative_alt=_i32(snap.alt_mm[i] - home_alt_mm),
+            vx=_clamp_int(vel[0], -32768, 32767),
+            vy=_clamp_int(vel[1], -32768, 32767),
+            vz=_clamp_int(vel[2], -32768, 32767),
+            hdg=_cdeg(float(snap.attitude[i, 2])),
         )
     if msg_id == GPS_RAW_INT:
         vel = snap.vel_ned[i]
         ground = math.hypot(float(vel[0]), float(vel[1]))
         cog = _cdeg(math.atan2(float(vel[1]), float(vel[0]))) if ground > 0.2 else 65535
         return M.MAVLink_gps_raw_int_message(
-            snap.time_usec,
-            M.GPS_FIX_TYPE_3D_FIX if valid else M.GPS_FIX_TYPE_NO_FIX,
-            _i32(snap.lat_e7[i]) if valid else 0,
-            _i32(snap.lon_e7[i]) if valid else 0,
-            _i32(snap.alt_mm[i]) if valid else 0,
-            80 if valid else 65535,
-            120 if valid else 65535,
-            _clamp_int(ground * 100.0, 0, 65534),
-            cog,
-            12 if valid else 0,
+            time_usec=snap.time_usec,
+            fix_type=M.GPS_FIX_TYPE_3D_FIX if valid else M.GPS_FIX_TYPE_NO_FIX,
+            lat=_i32(snap.lat_e7[i]) if valid else 0,
+            lon=_i32(snap.lon_e7[i]) if valid else 0,
+            alt=_i32(snap.alt_mm[i]) if valid else 0,
+            eph=80 if valid else 65535,
+            epv=120 if valid else 65535,
+            vel=_clamp_int(ground * 100.0, 0, 65534),
+            cog=cog,
+            satellites_visible=12 if valid else 0,
         )
     if msg_id == SYS_STATUS:
         health = _SENSORS
@@ -247,26 +244,34 @@ def build(
         if snap.remaining[i] < v.params["BAT_CRIT_THR"]:
             health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
         return M.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, health, 250,
-            _clamp_int(snap.voltage_v[i] * 1000.0, 0, 65534),
-            _clamp_int(snap.current_a[i] * 100.0, 0, 32767),
-            _clamp_int(snap.remaining[i] * 100.0, 0, 100),
-            0, 0, 0, 0, 0, 0,
+            onboard_control_sensors_present=_SENSORS,
+            onboard_control_sensors_enabled=_SENSORS,
+            onboard_control_sensors_health=health,
+            load=250,
+            voltage_battery=_clamp_int(snap.voltage_v[i] * 1000.0, 0, 65534),
+            current_battery=_clamp_int(snap.current_a[i] * 100.0, 0, 32767),
+            battery_remaining=_clamp_int(snap.remaining[i] * 100.0, 0, 100),
+            drop_rate_comm=0,
+            errors_comm=0,
+            errors_count1=0,
+            errors_count2=0,
+            errors_count3=0,
+            errors_count4=0,
         )
     if msg_id == BATTERY_STATUS:
         voltages = [_clamp_int(snap.voltage_v[i] * 1000.0, 0, 65534)] + [65535] * 9
         return M.MAVLink_battery_status_message(
-            0,
-            M.MAV_BATTERY_FUNCTION_ALL,
-            M.MAV_BATTERY_TYPE_LIPO,
-            32767,  # temperature unknown (INT16_MAX)
-            voltages,
-            _clamp_int(snap.current_a[i] * 100.0, 0, 32767),
-            _clamp_int(snap.consumed_mah[i], 0, 2**31 - 1),
-            -1,
-            _clamp_int(snap.remaining[i] * 100.0, 0, 100),
-            _time_remaining_s(snap, i),
-            v.battery_charge_state(float(snap.remaining[i])),
+            id=0,
+            battery_function=M.MAV_BATTERY_FUNCTION_ALL,
+            type=M.MAV_BATTERY_TYPE_LIPO,
+            temperature=32767,  # unknown (INT16_MAX)
+            voltages=voltages,
+            current_battery=_clamp_int(snap.current_a[i] * 100.0, 0, 32767),
+            current_consumed=_clamp_int(snap.consumed_mah[i], 0, 2**31 - 1),
+            energy_consumed=-1,
+            battery_remaining=_clamp_int(snap.remaining[i] * 100.0, 0, 100),
+            time_remaining=_time_remaining_s(snap, i),
+            charge_state=v.battery_charge_state(float(snap.remaining[i])),
         )
     if msg_id == EXTENDED_SYS_STATE:
         return M.MAVLink_extended_sys_state_message(
@@ -291,13 +296,17 @@ def home_position(v: Px4Vehicle, time_usec: int = 0) -> M.MAVLink_home_position_
     lat, lon, alt = v.origin.to_global(v.home.reshape(1, 3))
     ned = enu_to_ned(v.home)
     return M.MAVLink_home_position_message(
-        _i32(lat[0] * 1e7),
-        _i32(lon[0] * 1e7),
-        _i32(alt[0] * 1000.0),
-        float(ned[0]), float(ned[1]), float(ned[2]),
-        [1.0, 0.0, 0.0, 0.0],
-        0.0, 0.0, 0.0,
-        time_usec,
+        latitude=_i32(lat[0] * 1e7),
+        longitude=_i32(lon[0] * 1e7),
+        altitude=_i32(alt[0] * 1000.0),
+        x=float(ned[0]),
+        y=float(ned[1]),
+        z=float(ned[2]),
+        q=[1.0, 0.0, 0.0, 0.0],
+        approach_x=0.0,
+        approach_y=0.0,
+        approach_z=0.0,
+        time_usec=time_usec,
     )
 
 
@@ -305,15 +314,15 @@ def autopilot_version(system_id: int) -> M.MAVLink_autopilot_version_message:
     """AUTOPILOT_VERSION: PX4 v1.14.0 as far as version numbers go; capabilities are ours."""
     tag = list(b"simpx4\x00\x00")
     return M.MAVLink_autopilot_version_message(
-        CAPABILITIES,
-        PX4_VERSION,
-        PX4_VERSION,
-        0,
-        0,
-        tag,
-        [0] * 8,
-        [0] * 8,
-        0,
-        0,
-        0x5349_4D00_0000_0000 | system_id,
+        capabilities=CAPABILITIES,
+        flight_sw_version=PX4_VERSION,
+        middleware_sw_version=PX4_VERSION,
+        os_sw_version=0,
+        board_version=0,
+        flight_custom_version=tag,
+        middleware_custom_version=[0] * 8,
+        os_custom_version=[0] * 8,
+        vendor_id=0,
+        product_id=0,
+        uid=0x5349_4D00_0000_0000 | system_id,
     )

@@ -1,12 +1,13 @@
-"""One simulated PX4 multicopter's commander and navigator: (message, time) in, messages out.
+"""One simulated PX4 multicopter's commander and navigator: state, periodic logic, targets.
 
 :class:`Px4Vehicle` holds what PX4's commander and navigator decide (armed, flight mode,
 failsafes, home, the active set point) and writes its row of
-:class:`~sim.mavlink.control.ControlTargets`; it never touches sockets or clocks. ``handle`` takes
-one decoded MAVLink message and returns the replies (the handlers live in
-:mod:`sim.mavlink.commands`); ``update`` runs the periodic logic (auto
-disarm, offboard-loss failsafe, takeoff completion, RTL phases) and returns any messages that
-produces (STATUSTEXT). Times are seconds on the caller's clock; positions world ENU.
+:class:`~sim.mavlink.control.ControlTargets`; it never touches sockets or clocks. ``update``
+runs the periodic logic (auto disarm, offboard-loss failsafe, takeoff completion, RTL phases)
+and returns any messages that produces (STATUSTEXT). Messages from the ground are answered by
+:func:`sim.mavlink.commands.handle_message`, which changes the vehicle through its small API
+(``enter``, ``arm``, ``disarm``, ``request_mode``, ``mark_dirty``) and then
+:meth:`Px4Vehicle.apply_targets`. Times are seconds on the caller's clock; positions world ENU.
 
 Where this simulator departs from PX4 (documented, deliberate):
 - MAV_CMD_NAV_TAKEOFF is refused while disarmed (PX4 accepts it and switches mode).
@@ -26,11 +27,11 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .commands import MESSAGES, Out, Result, statustext
 from .control import ControlTargets
-from .frames import GeoOrigin
+from .coordinates import GeoOrigin
 from .params import ParamTable
 from .px4 import NavState, base_mode_for, custom_mode_for
+from .replies import Out, Result, statustext
 from .setpoints import Setpoint
 
 __all__ = ["Failsafe", "Px4Vehicle", "StreamControl", "Truth"]
@@ -205,32 +206,15 @@ class Px4Vehicle:
     def heartbeat(self, now: float) -> M.MAVLink_heartbeat_message:
         del now
         return M.MAVLink_heartbeat_message(
-            M.MAV_TYPE_QUADROTOR,
-            M.MAV_AUTOPILOT_PX4,
-            base_mode_for(self.nav, self.armed),
-            custom_mode_for(self.nav),
-            self.system_status(),
-            3,
+            type=M.MAV_TYPE_QUADROTOR,
+            autopilot=M.MAV_AUTOPILOT_PX4,
+            base_mode=base_mode_for(self.nav, self.armed),
+            custom_mode=custom_mode_for(self.nav),
+            system_status=self.system_status(),
+            mavlink_version=3,
         )
 
-    # ----------------------------------------------------------------- inputs
-
-    def handle(self, msg: M.MAVLink_message, now: float, truth: Truth) -> Out:
-        """Replies to one message from the ground (possibly none)."""
-        handler = MESSAGES.get(msg.get_type())
-        if handler is None:
-            return []
-        target_system = getattr(msg, "target_system", 0)
-        target_component = getattr(msg, "target_component", 0)
-        if target_system not in (0, self.system_id) or target_component not in (
-            0,
-            self.component_id,
-        ):
-            self.counters.not_for_me += 1
-            return []
-        out = handler(self, msg, now, truth)
-        self._apply_targets(truth)
-        return out
+    # ----------------------------------------------------------------- periodic
 
     def update(self, now: float, truth: Truth) -> Out:
         """Periodic commander/navigator logic; writes the control targets."""
@@ -242,7 +226,7 @@ class Px4Vehicle:
         if self.armed:
             out += self._failsafes(now, truth)
             self._navigate(truth)
-        self._apply_targets(truth)
+        self.apply_targets(truth)
         return out
 
     # ----------------------------------------------------------------- modes
@@ -402,7 +386,9 @@ class Px4Vehicle:
 
     # ----------------------------------------------------------------- control targets
 
-    def _apply_targets(self, truth: Truth) -> None:
+    def apply_targets(self, truth: Truth) -> None:
+        """Rewrite this vehicle's row of the control targets if anything they depend on changed
+        (mode, set point, parameters, arming, battery) since the last time."""
         if not self._dirty:
             return
         self._dirty = False

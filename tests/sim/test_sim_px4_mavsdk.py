@@ -7,10 +7,6 @@ real autopilot does. Loopback UDP only; MAVSDK listens (udpin) on a free port.
 
 from __future__ import annotations
 
-import asyncio
-import socket
-from collections.abc import Awaitable, Callable
-
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
@@ -18,23 +14,10 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
 from sim.mavlink import SimSwarm
+from tests.support.aio import eventually, run
+from tests.support.net import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-async def eventually(check: Callable[[], Awaitable[bool]], timeout: float, what: str) -> None:
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    while not await check():
-        if loop.time() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.1)
 
 
 async def fly() -> None:
@@ -115,7 +98,4 @@ async def fly() -> None:
 
 
 def test_mavsdk_arms_takes_off_flies_offboard_and_lands_a_simulated_px4():
-    async def bounded() -> None:
-        await asyncio.wait_for(fly(), 100.0)
-
-    asyncio.run(bounded())
+    run(fly(), timeout_s=100.0)

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.mavlink.codec import Encoder, FrameParser
+from sim.mavlink.codec import DatagramParser, VehicleEncoder
 from sim.mavlink.core import SwarmCore
 from sim.mavlink.params import PX4_PARAMS
 from sim.mavlink.px4 import NavState, custom_mode_for, nav_state_from_custom
@@ -37,9 +37,9 @@ class Harness:
         self.core = SwarmCore(np.array(positions, dtype=float), start_s=0.0, **options)
         self.t = 0.0
         self.gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.parser = FrameParser()  # the vehicle side's
-        self.ground = FrameParser()  # the ground station's
-        self.encoders = [Encoder(sid) for sid in self.core.system_ids]
+        self.parser = DatagramParser()  # the vehicle side's
+        self.ground = DatagramParser()  # the ground station's
+        self.encoders = [VehicleEncoder(sid) for sid in self.core.system_ids]
         self.log: list[tuple[float, int, M.MAVLink_message]] = []
 
     def wire(self, i: int, msgs: list[M.MAVLink_message]) -> list[M.MAVLink_message]:
@@ -500,7 +500,7 @@ def test_swarm_reports_one_shared_world_frame_in_ned():
 
 
 def test_garbage_is_dropped_by_the_parser():
-    parser = FrameParser()
+    parser = DatagramParser()
     rng = np.random.default_rng(1)
     for _ in range(200):
         assert isinstance(parser.feed(rng.bytes(int(rng.integers(0, 300)))), list)

@@ -1,7 +1,10 @@
 """Simulated PX4 vehicles over real loopback UDP, with a pymavlink-codec ground station.
 
 Ports are OS-assigned (bind 0, read back) so parallel runs never clash. Tests wait on
-conditions with timeouts; nothing here asserts on timing.
+conditions with timeouts; nothing here asserts on timing. A test that proves something does
+*not* happen gives the swarm a :class:`~links.clock.ManualClock` and moves simulated time itself
+(the sockets stay real): "nothing in 0.5 s" is then 100 physics ticks, not half a second of
+waiting. The others run on the default clock, as the service does.
 """
 
 from __future__ import annotations
@@ -20,28 +23,39 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from links.clock import ManualClock
 from sim.mavlink import SimOptions, SimSwarm, add_sim_arguments, run_sim
 from sim.mavlink.swarm import port_plan
+from tests.support.aio import eventually, run, until
 
 M = mavlink
 pytestmark = pytest.mark.timeout(60)
-ROOT = Path(__file__).resolve().parents[2]
+TICK_S = 0.005  # SimSwarm's default physics tick (200 Hz)
 
 
-def run(coro, timeout: float = 30.0):
-    async def bounded():
-        return await asyncio.wait_for(coro, timeout)
+async def settle(rounds: int = 20) -> None:
+    """Let the loop deliver what is already on the wire, without moving simulated time."""
+    for _ in range(rounds):
+        await asyncio.sleep(0)
 
-    return asyncio.run(bounded())
+
+async def spend(clock: ManualClock, seconds: float) -> None:
+    """Let ``seconds`` of simulated time pass one physics tick at a time (the loop delivers
+    datagrams between ticks), then settle."""
+    await clock.run_for(seconds, TICK_S)
+    await settle()
 
 
-async def until(pred: Callable[[], object], timeout: float = 5.0, what: str = "") -> None:
+async def until_sim(clock: ManualClock, predicate: Callable[[], object], what: str,
+                    timeout_s: float = 10.0) -> None:
+    """Move simulated time on, one physics tick per pass, until ``predicate`` holds; fail after
+    ``timeout_s`` of loop time (a guard against hangs, not a bound on simulated time)."""
     loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    while not pred():
+    deadline = loop.time() + timeout_s
+    while not predicate():
         if loop.time() > deadline:
-            raise AssertionError(f"timed out waiting for {what or pred}")
-        await asyncio.sleep(0.01)
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        await clock.run_for(TICK_S, TICK_S)
 
 
 class Ground(asyncio.DatagramProtocol):
@@ -171,9 +185,15 @@ def test_garbage_datagrams_are_dropped_and_the_sim_keeps_answering():
                     junk = good[: int(rng.integers(1, len(good)))]  # truncated frame
                 ground.raw(junk, port)
             ground.raw(b"", port)
-            await asyncio.sleep(0.2)
-            ground.send(M.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1), port)
-            await until(lambda: ground.of("PARAM_VALUE", 1), what="PARAM_VALUE after garbage")
+            request = M.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1)
+
+            async def answered() -> bool:
+                # Asked again until answered: the burst may overflow the socket's buffer.
+                if not ground.of("PARAM_VALUE", 1):
+                    ground.send(request, port)
+                return bool(ground.of("PARAM_VALUE", 1))
+
+            await eventually(answered, what="PARAM_VALUE after garbage")
             assert ground.of("PARAM_VALUE", 1)[0].param_value == pytest.approx(1.0)
             counts = swarm.parse_counters()
             assert counts["bad_frames"] + counts["resets"] > 0
@@ -186,19 +206,24 @@ def test_garbage_datagrams_are_dropped_and_the_sim_keeps_answering():
 def test_replies_go_to_whoever_spoke_last_and_nothing_before():
     async def scenario():
         a, b = await Ground.open(), await Ground.open()
-        async with SimSwarm([[0, 0, 0]], gcs_base_port=0, local_base_port=0) as swarm:
+        clock = ManualClock()
+        async with SimSwarm(
+            [[0, 0, 0]], gcs_base_port=0, local_base_port=0, clock=clock
+        ) as swarm:
             ep = swarm.endpoints()[0]
             assert ep.uri == f"udpout://127.0.0.1:{ep.local_port}"
-            await asyncio.sleep(0.3)
-            assert a.heard == [] and swarm.counters.dropped_no_remote > 0  # nobody to send to
+            await spend(clock, 0.3)
+            assert swarm.counters.dropped_no_remote > 0  # telemetry was due: nobody to send to
+            assert swarm.counters.datagrams_out == 0 and a.heard == []
             a.send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), ep.local_port)
-            await until(lambda: a.of("HEARTBEAT", 1), what="telemetry to A")
+            await until_sim(clock, lambda: a.of("HEARTBEAT", 1), "telemetry to A")
             b.send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), ep.local_port)
-            await until(lambda: b.of("ATTITUDE", 1), what="telemetry to B")
-            await asyncio.sleep(0.05)
-            heard_by_a = len(a.heard)
-            await asyncio.sleep(0.3)
+            await until_sim(clock, lambda: b.of("ATTITUDE", 1), "telemetry to B")
+            await settle()  # what was sent to A before B spoke lands now
+            heard_by_a, heard_by_b = len(a.heard), len(b.heard)
+            await spend(clock, 0.3)
             assert len(a.heard) == heard_by_a
+            assert len(b.heard) > heard_by_b  # the vehicle did send, to B only
         a.close()
         b.close()
 
@@ -209,24 +234,29 @@ def test_shared_port_routes_by_system_id():
     async def scenario():
         ground = await Ground.open()
         positions = [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
+        clock = ManualClock()
         async with SimSwarm(
             positions,
             shared_port=True,
             gcs_ports=[ground.port],
             local_base_port=0,
             position_ready_s=0.2,
+            clock=clock,
         ) as swarm:
             eps = swarm.endpoints()
             assert [e.system_id for e in eps] == [1, 2, 3]
             assert len({(e.local_port, e.uri) for e in eps}) == 1
             port = eps[0].local_port
-            await until(
-                lambda: all(ground.of("HEARTBEAT", s) for s in (1, 2, 3)), what="three heartbeats"
+            await until_sim(
+                clock, lambda: all(ground.of("HEARTBEAT", s) for s in (1, 2, 3)), "three heartbeats"
             )
-            await until(lambda: all(ground.of("LOCAL_POSITION_NED", s) for s in (1, 2, 3)))
+            await until_sim(
+                clock, lambda: all(ground.of("LOCAL_POSITION_NED", s) for s in (1, 2, 3)),
+                "three positions",
+            )
             ack = await ground.command(port, 2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert ack.result == M.MAV_RESULT_ACCEPTED
-            await asyncio.sleep(0.2)
+            await spend(clock, 0.2)
             assert [a.get_srcSystem() for a in ground.of("COMMAND_ACK")] == [2]
             assert [swarm.vehicle(s).armed for s in (1, 2, 3)] == [False, True, False]
             ground.send(M.MAVLink_param_request_read_message(0, 0, b"MAV_SYS_ID", -1), port)
@@ -239,13 +269,15 @@ def test_shared_port_routes_by_system_id():
 def test_each_vehicle_has_its_own_port_pair():
     async def scenario():
         g0, g1 = await Ground.open(), await Ground.open()
+        clock = ManualClock()
         async with SimSwarm(
-            [[0, 0, 0], [1, 1, 0]], [11, 12], gcs_ports=[g0.port, g1.port], local_base_port=0
+            [[0, 0, 0], [1, 1, 0]], [11, 12], gcs_ports=[g0.port, g1.port], local_base_port=0,
+            clock=clock,
         ) as swarm:
             e0, e1 = swarm.endpoints()
             assert e0.local_port != e1.local_port
-            await until(lambda: g0.of("HEARTBEAT") and g1.of("HEARTBEAT"), what="heartbeats")
-            await asyncio.sleep(0.2)
+            await until_sim(clock, lambda: g0.of("HEARTBEAT") and g1.of("HEARTBEAT"), "heartbeats")
+            await spend(clock, 0.2)
             assert {m.get_srcSystem() for _, m in g0.heard} == {11}
             assert {m.get_srcSystem() for _, m in g1.heard} == {12}
             ack = await g1.command(
@@ -261,17 +293,25 @@ def test_each_vehicle_has_its_own_port_pair():
 def test_silence_stops_sending_and_receiving():
     async def scenario():
         ground = await Ground.open()
-        async with SimSwarm([[0, 0, 0]], gcs_ports=[ground.port], local_base_port=0) as swarm:
+        clock = ManualClock()
+        async with SimSwarm(
+            [[0, 0, 0]], gcs_ports=[ground.port], local_base_port=0, clock=clock
+        ) as swarm:
             port = swarm.endpoints()[0].local_port
-            await until(lambda: ground.of("ATTITUDE", 1), what="telemetry")
+            await until_sim(clock, lambda: ground.of("ATTITUDE", 1), "telemetry")
             swarm.silence(1)
-            await asyncio.sleep(0.1)
+            await settle()
             ground.heard.clear()
+            received = swarm.counters.datagrams_in
+            parsed = swarm.parse_counters()["messages"]
             ground.send(M.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1), port)
-            await asyncio.sleep(0.5)
-            assert ground.heard == []
+            await until(lambda: swarm.counters.datagrams_in > received, what="the request")
+            dropped = swarm.counters.dropped_silenced
+            await spend(clock, 0.5)
+            assert ground.heard == [] and swarm.parse_counters()["messages"] == parsed
+            assert swarm.counters.dropped_silenced > dropped  # telemetry was due, and dropped
             swarm.silence(1, False)
-            await until(lambda: ground.of("ATTITUDE", 1), what="telemetry again")
+            await until_sim(clock, lambda: ground.of("ATTITUDE", 1), "telemetry again")
             assert ground.of("PARAM_VALUE") == []  # what it did not hear, it does not answer
         ground.close()
 
@@ -281,18 +321,21 @@ def test_silence_stops_sending_and_receiving():
 def test_message_interval_switches_a_stream_off_and_on():
     async def scenario():
         ground = await Ground.open()
-        async with SimSwarm([[0, 0, 0]], gcs_ports=[ground.port], local_base_port=0) as swarm:
+        clock = ManualClock()
+        async with SimSwarm(
+            [[0, 0, 0]], gcs_ports=[ground.port], local_base_port=0, clock=clock
+        ) as swarm:
             port = swarm.endpoints()[0].local_port
             att = M.MAVLINK_MSG_ID_ATTITUDE
-            await until(lambda: ground.of("ATTITUDE", 1), what="attitude")
+            await until_sim(clock, lambda: ground.of("ATTITUDE", 1), "attitude")
             ack = await ground.command(port, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, att, -1)
             assert ack.result == M.MAV_RESULT_ACCEPTED
-            await asyncio.sleep(0.1)
+            await settle()
             ground.heard.clear()
-            await asyncio.sleep(0.5)
+            await spend(clock, 1.0)
             assert ground.of("ATTITUDE") == [] and ground.of("HEARTBEAT") + ground.of("GPS_RAW_INT")
             ack = await ground.command(port, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, att, 0)
-            await until(lambda: len(ground.of("ATTITUDE")) > 5, what="attitude again")
+            await until_sim(clock, lambda: len(ground.of("ATTITUDE")) > 5, "attitude again")
         ground.close()
 
     run(scenario())
@@ -314,7 +357,7 @@ def test_run_sim_prints_endpoints_and_stops_cleanly():
     run(scenario())
 
 
-def test_cli_runs_until_sigint_and_exits_zero():
+def test_cli_runs_until_sigint_and_exits_zero(repo_root: Path) -> None:
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -329,7 +372,7 @@ def test_cli_runs_until_sigint_and_exits_zero():
             "--param",
             "COM_OF_LOSS_T=0.5",
         ],
-        cwd=ROOT,
+        cwd=repo_root,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -346,10 +389,10 @@ def test_cli_runs_until_sigint_and_exits_zero():
             proc.wait()
 
 
-def test_cli_rejects_unknown_parameters():
+def test_cli_rejects_unknown_parameters(repo_root: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "sim.mavlink", "--local-port", "0", "--param", "NOPE=1"],
-        cwd=ROOT,
+        cwd=repo_root,
         capture_output=True,
         text=True,
         timeout=30,
