@@ -3,8 +3,8 @@
 The same filter as :class:`gcs.estimation.swarm.VehicleTrack` with ``model="cv"``: same model, same
 rejection rules in the same order, same gate, same re-acquisition, same clock map; one call
 fuses M samples for many vehicles with a few dozen array operations instead of M filterpy
-objects (bench/bench_estimator.py measures both; tests/test_estimator_batch.py checks that both
-give the same x and P to 1e-9).
+objects (bench/bench_estimator.py measures both; tests/estimation/test_estimator_batch.py
+checks that both give the same x and P to 1e-9).
 
 Why it can be this cheap: the model is axis-separable. F, Q, H, R and the initial P act on each
 axis of the world frame alone, with the same numbers, so every 3x3 block of the (6, 6) covariance

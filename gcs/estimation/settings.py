@@ -1,9 +1,10 @@
 """The estimator's settings and result types, shared by both backends (:mod:`gcs.estimation.swarm`).
 
-:class:`EstimatorSettings` is the mission file's ``estimator:`` section, validated on
-construction; :class:`Rejection` and :class:`TrackState` are the codes both backends report;
-:class:`UpdateResult`, :class:`BatchResult`, :class:`Estimate`, :class:`TrackSummary` and
-:class:`SwarmPrediction` are what the estimator hands back. Frames and units: world ENU, m, m/s, s.
+:class:`EstimatorSettings` is the mission file's ``estimator:`` section (its constraints are
+checked by pydantic when a mission is loaded); :class:`Rejection` and :class:`TrackState` are the
+codes both backends report; :class:`UpdateResult`, :class:`BatchResult`, :class:`Estimate`,
+:class:`TrackSummary` and :class:`SwarmPrediction` are what the estimator hands back. Frames and
+units: world ENU, m, m/s, s.
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ import enum
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 __all__ = [
     "MAX_ABS_POSITION_M",
@@ -54,87 +57,92 @@ class TrackState(enum.IntEnum):
     ENDED = 2
 
 
+# The settings' constraints, checked by pydantic. Strict: a boolean or a string is not a number.
+_Positive = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
+_NonNegative = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+_Probability = Annotated[float, Field(strict=True, gt=0, lt=1)]
+
+
 @dataclass(frozen=True)
 class EstimatorSettings:
     """Estimator settings (the mission file's ``estimator:`` section maps onto these fields).
 
     Defaults suit Crazyflie-class vehicles at up to ~1 m/s, position noise about 1 cm, 20-100 Hz
     telemetry. Units are in the field names; docs/estimator.md explains each choice.
+
+    The constraints on the fields, and the check that ``model="ca"`` needs the filterpy backend,
+    are pydantic's: loading a mission applies them, so does :meth:`from_mapping`; constructing
+    ``EstimatorSettings(...)`` in code does not.
     """
 
-    enabled: bool = True  # False: pass the latest delivered raw positions through (to compare)
-    backend: str = "batch"  # "batch" (numpy, any N) or "filterpy" (reference, small N)
-    model: str = "cv"  # "cv" constant velocity, "ca" constant acceleration
-    accel_spectral_density: float = 0.1  # q, m^2/s^3 (cv; for "ca" it is the jerk's, m^2/s^5)
-    position_sigma_m: float = 0.01  # measurement noise, per axis
-    velocity_sigma_mps: float = 0.05  # measurement noise of reported velocity, per axis
-    initial_velocity_sigma_mps: float = 1.0  # prior on velocity when none is reported
-    initial_accel_sigma_mps2: float = 2.0  # prior on acceleration ("ca" only)
-    gate_probability: float = 0.9999  # chi-square gate on the innovation (3 or 6 dof)
-    max_consecutive_rejections: int = 5  # this many outliers in a row re-initialize the track
-    duplicate_tolerance_s: float = 1e-6  # stamps closer than this are the same sample
-    stale_tolerance_s: float = 0.1  # older than the last accepted by more: STALE, else OUT_OF_ORDER
-    max_age_s: float = 0.5  # arrived later than this after its stamp: STALE
-    future_tolerance_s: float = 0.05  # stamped after its arrival by more: FUTURE (+ max age on
-    #                                   vehicle clocks, whose offset is learnt from the samples)
-    timeout_s: float = 1.0  # no accepted sample for this long: the track ends
-    dead_time_s: float = 0.04  # vehicle dead time added to every prediction (Eq. (8) theta)
-    lead_s: float = 0.0  # extra prediction lead, s
-    stamp_clock: str = "vehicle"  # "vehicle": stamps on the vehicle's clock; "local": the caller's
-    link_latency_s: float = 0.0  # "vehicle" clocks: the one-way latency floor the offset hides
-    clock_window_s: float = 10.0  # "vehicle" clocks: window of the offset's running minimum
+    __pydantic_config__ = ConfigDict(extra="forbid")
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f"estimator.enabled: expected true or false, got {self.enabled!r}")
-        choices = {"backend": ("batch", "filterpy"), "model": ("cv", "ca"),
-                   "stamp_clock": ("vehicle", "local")}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"estimator.{name}: expected one of {allowed}, "
-                                 f"got {getattr(self, name)!r}")
-        positive = ("accel_spectral_density", "position_sigma_m", "velocity_sigma_mps",
-                    "initial_velocity_sigma_mps", "initial_accel_sigma_mps2", "timeout_s",
-                    "clock_window_s")
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in choices or f.name == "enabled":
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
-                value
-            ):
-                raise ValueError(f"estimator.{f.name}: expected a finite number, got {value!r}")
-            if f.name in positive and value <= 0:
-                raise ValueError(f"estimator.{f.name}: expected > 0, got {value!r}")
-            if value < 0:
-                raise ValueError(f"estimator.{f.name}: expected >= 0, got {value!r}")
+    # False: pass the latest delivered raw positions through (to compare).
+    enabled: Annotated[bool, Field(strict=True)] = True
+    # "batch" (numpy, any N) or "filterpy" (reference, small N).
+    backend: Literal["batch", "filterpy"] = "batch"
+    # "cv" constant velocity, "ca" constant acceleration (filterpy only).
+    model: Literal["cv", "ca"] = "cv"
+    accel_spectral_density: _Positive = 0.1  # q, m^2/s^3 (cv; for "ca" it is the jerk's, m^2/s^5)
+    position_sigma_m: _Positive = 0.01  # measurement noise, per axis
+    velocity_sigma_mps: _Positive = 0.05  # measurement noise of reported velocity, per axis
+    initial_velocity_sigma_mps: _Positive = 1.0  # prior on velocity when none is reported
+    initial_accel_sigma_mps2: _Positive = 2.0  # prior on acceleration ("ca" only)
+    gate_probability: _Probability = 0.9999  # chi-square gate on the innovation (3 or 6 dof)
+    # This many outliers in a row re-initialize the track.
+    max_consecutive_rejections: Annotated[int, Field(strict=True, ge=1)] = 5
+    duplicate_tolerance_s: _NonNegative = 1e-6  # stamps closer than this are the same sample
+    stale_tolerance_s: _NonNegative = 0.1  # older than the last accepted by more: STALE, else
+    #                                        OUT_OF_ORDER
+    max_age_s: _NonNegative = 0.5  # arrived later than this after its stamp: STALE
+    # Stamped after its arrival by more: FUTURE (+ max age on vehicle clocks, whose offset is
+    # learnt from the samples).
+    future_tolerance_s: _NonNegative = 0.05
+    timeout_s: _Positive = 1.0  # no accepted sample for this long: the track ends
+    dead_time_s: _NonNegative = 0.04  # vehicle dead time added to every prediction (Eq. (8) theta)
+    lead_s: _NonNegative = 0.0  # extra prediction lead, s
+    # "vehicle": stamps on the vehicle's clock; "local": on the caller's.
+    stamp_clock: Literal["vehicle", "local"] = "vehicle"
+    link_latency_s: _NonNegative = 0.0  # "vehicle" clocks: the one-way latency floor the offset
+    #                                     hides
+    clock_window_s: _Positive = 10.0  # "vehicle" clocks: window of the offset's running minimum
+
+    @model_validator(mode="after")
+    def _ca_needs_filterpy(self) -> EstimatorSettings:
         if self.model == "ca" and self.backend != "filterpy":
-            raise ValueError("estimator.model: 'ca' (constant acceleration) needs backend "
-                             "'filterpy'; the batch backend is constant velocity only")
-        if not 0.0 < self.gate_probability < 1.0:
-            raise ValueError(f"estimator.gate_probability: expected in (0, 1), "
-                             f"got {self.gate_probability!r}")
-        if int(self.max_consecutive_rejections) != self.max_consecutive_rejections or (
-            self.max_consecutive_rejections < 1
-        ):
-            raise ValueError("estimator.max_consecutive_rejections: expected an integer >= 1, "
-                             f"got {self.max_consecutive_rejections!r}")
+            raise ValueError("expected backend 'filterpy' with model 'ca' (constant acceleration; "
+                             f"the batch backend is constant velocity only), got {self.backend!r}")
+        return self
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, object], where: str = "estimator"
                      ) -> EstimatorSettings:
-        """Settings from a mission file's section; unknown keys raise ValueError naming them."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{where}: unknown field(s) {unknown}; expected some of "
-                             f"{sorted(known)}")
-        return cls(**data)  # type: ignore[arg-type]
+        """Validated settings from a mapping of field values (a mission file's section).
+
+        Raises ValueError, one line naming the first bad field as ``<where>.<field>`` and what
+        was expected.
+        """
+        try:
+            return TypeAdapter(cls).validate_python(dict(data))
+        except ValidationError as err:
+            e = err.errors()[0]
+            loc = ".".join([where, *(str(p) for p in e["loc"])])
+            if e["type"] == "unexpected_keyword_argument":
+                raise ValueError(f"{loc}: unknown field (known: {', '.join(_names(cls))})"
+                                 ) from None
+            if e["type"] == "value_error":
+                raise ValueError(f"{loc}: {e['ctx']['error']}") from None
+            raise ValueError(f"{loc}: {e['msg'][0].lower()}{e['msg'][1:]}, got {e['input']!r}"
+                             ) from None
 
     @property
     def horizon_s(self) -> float:
         """How far past the caller's time a prediction looks by default: dead time + lead, s."""
         return self.dead_time_s + self.lead_s
+
+
+def _names(cls: type) -> list[str]:
+    return [f.name for f in fields(cls)]
 
 
 @dataclass(frozen=True)

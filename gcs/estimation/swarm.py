@@ -1,4 +1,4 @@
-"""Per-vehicle Kalman tracking between telemetry and the planner (issue 5).
+"""Per-vehicle Kalman tracking between telemetry and the planner.
 
 Positions reach the planner late, noisy, sometimes twice and sometimes not at all. A track per
 vehicle filters them with a linear Kalman filter (``filterpy.kalman.KalmanFilter``) on a
@@ -22,11 +22,11 @@ kinematic model in the planning frame (world ENU; m, m/s, s):
   an optional lead, without changing the filter.
 
 Pure: the caller passes every time in; nothing here reads a clock. This module holds the
-filterpy reference :class:`VehicleTrack` and the swarm front end :class:`SwarmEstimator`, and
-re-exports the rest of the estimator's public names: the settings and result types live in
-:mod:`gcs.estimation.settings`, the model maths shared by both backends in
-:mod:`gcs.estimation.model`, and :mod:`gcs.estimation.batch` is the vectorized backend applying the
-same rules to (N, 6) states and (N, 6, 6) covariances.
+filterpy reference :class:`VehicleTrack` and the swarm front end :class:`SwarmEstimator`; the
+settings and result types live in :mod:`gcs.estimation.settings`, the model maths shared by both
+backends in :mod:`gcs.estimation.model`, and :mod:`gcs.estimation.batch` is the vectorized
+backend applying the same rules to (N, 6) states and (N, 6, 6) covariances. Callers import all
+of them from :mod:`gcs.estimation`.
 """
 
 from __future__ import annotations
@@ -57,19 +57,7 @@ from gcs.estimation.settings import (
 )
 from links.base import VehicleTelemetry
 
-__all__ = [
-    "BatchResult",
-    "Estimate",
-    "EstimatorSettings",
-    "FilterModel",
-    "Rejection",
-    "SwarmEstimator",
-    "SwarmPrediction",
-    "TrackState",
-    "TrackSummary",
-    "UpdateResult",
-    "VehicleTrack",
-]
+__all__ = ["SwarmEstimator", "VehicleTrack"]
 
 
 class VehicleTrack:

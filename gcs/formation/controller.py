@@ -6,7 +6,7 @@ vehicles at one point, a vehicle on or inside an obstacle): divisions are guarde
 distance and the command is saturated to ``V_max``.
 
 Corrections from NOTES.md that this code follows (the finite-difference test in
-``tests/test_controller.py`` checks the gradient):
+``tests/formation/test_controller.py`` checks the gradient):
 
 - the pair repulsion term is ``1 / beta_ij^k`` (the printed ``1 / beta_ijl^k`` is a constant);
 - ``Omega_ij = (q_i - q_j - l_ij)
@@ -19,8 +19,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+from pydantic import ConfigDict, Field
 
 from gcs.formation.obstacles import Obstacle, Room
 
@@ -39,6 +41,10 @@ __all__ = [
     "velocity_command",
 ]
 
+# Constraints on the gains, checked by pydantic when a mission file is loaded.
+_Positive = Annotated[float, Field(gt=0)]
+_NonNegative = Annotated[float, Field(ge=0)]
+
 
 @dataclass(frozen=True)
 class Gains:
@@ -54,18 +60,24 @@ class Gains:
       obstacles, walls), then saturate again. Eq. (7) is unchanged when nothing saturates; when
       something does, a large formation error can no longer drown a repulsion. Not in the paper
       (which saturates once): off by default, see the README for why missions/arrow.yaml uses it.
+
+    This is also the mission file's ``gains:`` section: the field constraints are checked by
+    pydantic when a mission is loaded (unknown fields refused); constructing ``Gains(...)`` in
+    code does not check them.
     """
 
-    k_a: float = 0.2
-    k: float = 1.0
-    delta: float = 0.002
-    c: float = 0.2
-    k_r: float = 0.02
-    k_g: float = 0.1
-    d0: float = 1.0
-    v_max: float = 0.5
-    k_alt: float = 1.0
-    min_distance: float = 0.01
+    __pydantic_config__ = ConfigDict(extra="forbid")
+
+    k_a: _Positive = 0.2
+    k: _Positive = 1.0
+    delta: _NonNegative = 0.002
+    c: _NonNegative = 0.2
+    k_r: _NonNegative = 0.02
+    k_g: _NonNegative = 0.1
+    d0: _Positive = 1.0
+    v_max: _Positive = 0.5
+    k_alt: _NonNegative = 1.0
+    min_distance: _Positive = 0.01
     safety_priority: bool = False
 
 

@@ -1,4 +1,4 @@
-"""Estimator rules (issue 5), on both backends: every rejection leaves x and P untouched;
+"""Estimator rules, on both backends: every rejection leaves x and P untouched;
 re-acquisition, velocity estimation and fusion, prediction, clocks, ending, raw pass-through."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.estimation.swarm import (
+from gcs.estimation import (
     EstimatorSettings,
     Rejection,
     SwarmEstimator,
@@ -289,20 +289,23 @@ def test_vehicle_track_api_directly():
 
 def test_settings_are_validated_with_the_field_named():
     with pytest.raises(ValueError, match=r"estimator\.gate_probability"):
-        EstimatorSettings(gate_probability=1.0)
+        EstimatorSettings.from_mapping({"gate_probability": 1.0})
     with pytest.raises(ValueError, match=r"estimator\.position_sigma_m"):
-        EstimatorSettings(position_sigma_m=0.0)
+        EstimatorSettings.from_mapping({"position_sigma_m": 0.0})
     with pytest.raises(ValueError, match=r"estimator\.backend"):
-        EstimatorSettings(backend="gpu")
+        EstimatorSettings.from_mapping({"backend": "gpu"})
     with pytest.raises(ValueError, match=r"estimator\.lead_s"):
-        EstimatorSettings(lead_s=math.nan)
+        EstimatorSettings.from_mapping({"lead_s": math.nan})
     with pytest.raises(ValueError, match=r"estimator\.max_consecutive_rejections"):
-        EstimatorSettings(max_consecutive_rejections=0)
-    with pytest.raises(ValueError, match=r"estimator\.model"):
-        EstimatorSettings(model="ca", backend="batch")
-    with pytest.raises(ValueError, match="unknown field"):
+        EstimatorSettings.from_mapping({"max_consecutive_rejections": 0})
+    with pytest.raises(ValueError, match=r"estimator\.enabled"):
+        EstimatorSettings.from_mapping({"enabled": 1})
+    with pytest.raises(ValueError, match=r"estimator: expected backend 'filterpy' with model 'ca'"):
+        EstimatorSettings.from_mapping({"model": "ca", "backend": "batch"})
+    with pytest.raises(ValueError, match=r"estimator\.timeout: unknown field"):
         EstimatorSettings.from_mapping({"timeout": 1.0})
     assert EstimatorSettings.from_mapping({"timeout_s": 2.0}).timeout_s == 2.0
+    assert EstimatorSettings.from_mapping({}) == EstimatorSettings()
 
 
 def test_constant_acceleration_reference_runs():

@@ -11,9 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.app.faults import DeliveryQueue, FaultInjector, TelemetryFaults
-from gcs.estimation.batch import BatchTracks
-from gcs.estimation.swarm import EstimatorSettings, Rejection, SwarmEstimator, VehicleTrack
+from gcs.app.faults import DeliveryQueue, FaultInjector
+from gcs.estimation import (
+    BatchTracks,
+    EstimatorSettings,
+    Rejection,
+    SwarmEstimator,
+    VehicleTrack,
+)
+from gcs.mission import TelemetryFaults
 from links.base import VehicleTelemetry
 
 TOL = {"rtol": 1e-9, "atol": 1e-9}

@@ -14,8 +14,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.app.faults import DeliveryQueue, FaultInjector, TelemetryFaults
-from gcs.estimation.swarm import EstimatorSettings, Rejection, SwarmEstimator
+from gcs.app.faults import DeliveryQueue, FaultInjector
+from gcs.estimation import EstimatorSettings, Rejection, SwarmEstimator
+from gcs.mission import TelemetryFaults
 from sim.vehicle_model import VehicleModel
 
 DT = 0.01  # truth step, s (telemetry every 2 steps = 50 Hz, planner every 5 = 20 Hz)

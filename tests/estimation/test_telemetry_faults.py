@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.app.faults import Delivery, DeliveryQueue, FaultInjector, TelemetryFaults
+from gcs.app.faults import Delivery, DeliveryQueue, FaultInjector
+from gcs.mission import TelemetryFaults
 
 TRUE = np.array([[0.0, 0.0, 1.0], [1.0, 2.0, 1.5], [-3.0, 0.5, 0.2]])
 
@@ -44,7 +45,7 @@ def test_same_seed_same_deliveries_and_common_random_numbers():
         [(d.deliver_at_s, d.vehicle, tuple(d.position)) for d in s] for s in b
     ]
     # The same draw with no dropouts: every sample delivered in a also comes, identical, here.
-    c = many(TelemetryFaults(**{**f.__dict__, "dropout_probability": 0.0}), 50, seed=3)
+    c = many(TelemetryFaults(**{**f.model_dump(), "dropout_probability": 0.0}), 50, seed=3)
     for sa, sc in zip(a, c, strict=True):
         by_vehicle = {(d.vehicle, d.duplicate): d for d in sc}
         for d in sa:

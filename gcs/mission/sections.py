@@ -1,0 +1,241 @@
+"""The mission file's own sections as frozen pydantic models: vehicles, formation, arena,
+obstacles, goals, control and timeouts.
+
+Lengths are metres and points are world ENU (x east, y north, z up). Every model refuses unknown
+fields; the constraints on a field are its type. The sections whose fields belong to other
+packages are those packages' types (:class:`gcs.formation.controller.Gains`,
+:class:`gcs.estimation.EstimatorSettings`), and the telemetry link is in
+:mod:`gcs.mission.telemetry`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
+
+from gcs.formation.obstacles import Box, Cylinder, Obstacle, Sphere
+from gcs.formation.shapes import SHAPES
+from links.registry import known_schemes
+
+__all__ = [
+    "ArenaSpec",
+    "BoxSpec",
+    "ControlSpec",
+    "CylinderSpec",
+    "FormationSpec",
+    "GoalsSpec",
+    "LinkURI",
+    "NonNeg",
+    "ObstacleSpec",
+    "PosFloat",
+    "SphereSpec",
+    "TimeoutsSpec",
+    "Vec2",
+    "Vec3",
+    "VehicleGrid",
+    "VehicleSpec",
+]
+
+
+def _length(n: int, what: str) -> BeforeValidator:
+    """Check that a point has ``n`` coordinates before pydantic reads them as numbers."""
+
+    def check(v: object) -> object:
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise ValueError(f"expected {n} numbers {what} in metres")
+        return v
+
+    return BeforeValidator(check)
+
+
+def _link_uri(v: str) -> str:
+    """A link URI whose scheme is ``sim`` (a vehicle the service simulates) or a known link's."""
+    if "://" not in v:
+        raise ValueError("expected a link URI such as sim://, udpin://0.0.0.0:14540, "
+                         "udp://127.0.0.1:19850 or radio://0/80/2M/E7E7E7E701")
+    scheme = v.split("://", 1)[0].lower()
+    schemes = ("sim", *known_schemes())
+    if scheme not in schemes:
+        raise ValueError(f"unknown link scheme {scheme}:// (expected one of "
+                         f"{', '.join(s + '://' for s in schemes)})")
+    return v
+
+
+Vec3 = Annotated[tuple[float, float, float], _length(3, "[x, y, z]")]
+Vec2 = Annotated[tuple[float, float], _length(2, "[x, y]")]
+PosFloat = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+# Checked at load, so that a typo in a scheme is a mission error rather than a failed start.
+LinkURI = Annotated[str, AfterValidator(_link_uri)]
+
+
+class Section(BaseModel):
+    """A section of the mission file: frozen, unknown fields refused."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class VehicleSpec(Section):
+    """One vehicle: its id, the link that reaches it and, for simulated ones, where it starts."""
+
+    id: str = Field(min_length=1)
+    link: LinkURI = "sim://"  # sim:// = a simulated PX4-like vehicle started by the service
+    system_id: int | None = Field(default=None, ge=1, le=255)  # MAVLink system id on the link
+    start: Vec3 | None = None  # simulated vehicles only: start position, m, ENU
+
+
+class VehicleGrid(Section):
+    """Shorthand for many identical vehicles at rest on a grid (simulation)."""
+
+    count: int = Field(ge=1, le=5000)
+    link: LinkURI = "sim://"
+    origin: Vec2 = (0.5, 0.5)  # first vehicle's (x, y), m
+    spacing: PosFloat = 0.5  # m between neighbours
+    columns: int | None = Field(default=None, ge=1)  # default: a square grid
+    id_prefix: str = "uav"
+
+    def expand(self) -> list[VehicleSpec]:
+        """The vehicles ``<prefix>1`` .. ``<prefix>N``, row by row on the floor (z = 0), with
+        system ids 1..255 repeating."""
+        cols = self.columns or int(np.ceil(np.sqrt(self.count)))
+        out = []
+        for k in range(self.count):
+            r, c = divmod(k, cols)
+            out.append(VehicleSpec(
+                id=f"{self.id_prefix}{k + 1}", link=self.link, system_id=(k % 255) + 1,
+                start=(self.origin[0] + c * self.spacing, self.origin[1] + r * self.spacing, 0.0),
+            ))
+        return out
+
+
+class FormationSpec(Section):
+    """The formation flown: a shape from :data:`gcs.formation.shapes.SHAPES`."""
+
+    shape: str = "arrow"
+    spacing: PosFloat = 0.6  # d, m
+    altitude: PosFloat = 1.0  # m above the floor
+
+    @field_validator("shape")
+    @classmethod
+    def _known_shape(cls, v: str) -> str:
+        if v not in SHAPES:
+            raise ValueError(f"expected one of {', '.join(sorted(SHAPES))}")
+        return v
+
+
+class ArenaSpec(Section):
+    """The room: an axis-aligned box from ``origin`` of ``size`` (m), optionally with walls."""
+
+    size: tuple[PosFloat, PosFloat, PosFloat] = (6.0, 5.0, 2.0)  # m, x y z
+    origin: Vec3 = (0.0, 0.0, 0.0)
+    wall_influence: PosFloat = 0.4  # the walls' d0, m
+    walls: bool = True
+
+    @property
+    def lo(self) -> np.ndarray:
+        """(3,) the lowest corner, m."""
+        return np.asarray(self.origin, dtype=float)
+
+    @property
+    def hi(self) -> np.ndarray:
+        """(3,) the highest corner, m."""
+        return self.lo + np.asarray(self.size, dtype=float)
+
+    def contains(self, p: Vec3 | np.ndarray, margin: float = 0.0) -> bool:
+        """Whether point ``p`` (m) is inside the arena, at least ``margin`` (m) from its sides."""
+        p = np.asarray(p, dtype=float)
+        return bool(np.all(p >= self.lo + margin) and np.all(p <= self.hi - margin))
+
+
+class SphereSpec(Section):
+    type: Literal["sphere"]
+    center: Vec3
+    radius: PosFloat
+    influence: PosFloat | None = None  # its d0, m (default: the gains' d0)
+
+    def to_obstacle(self) -> Obstacle:
+        return Sphere(self.center, self.radius, self.influence)
+
+
+class BoxSpec(Section):
+    type: Literal["box"]
+    min: Vec3
+    max: Vec3
+    influence: PosFloat | None = None
+
+    @model_validator(mode="after")
+    def _order(self) -> BoxSpec:
+        if any(a >= b for a, b in zip(self.min, self.max, strict=True)):
+            raise ValueError(f"expected min < max on every axis, got min {list(self.min)}, "
+                             f"max {list(self.max)}")
+        return self
+
+    def to_obstacle(self) -> Obstacle:
+        return Box(self.min, self.max, self.influence)
+
+
+class CylinderSpec(Section):
+    """A vertical cylinder over the disc (``center``, ``radius``) from ``z_min`` to ``z_max``."""
+
+    type: Literal["cylinder"]
+    center: Vec2
+    radius: PosFloat
+    z_min: float = 0.0
+    z_max: float = 1e9
+    influence: PosFloat | None = None
+
+    def to_obstacle(self) -> Obstacle:
+        return Cylinder(self.center, self.radius, self.z_min, self.z_max, self.influence)
+
+
+ObstacleSpec = Annotated[SphereSpec | BoxSpec | CylinderSpec, Field(discriminator="type")]
+
+
+class GoalsSpec(Section):
+    """The goals the formation's barycenter flies to, in order or in a seeded random order."""
+
+    points: list[Vec3] = Field(min_length=1)
+    order: Literal["sequence", "random"] = "sequence"
+    seed: int = 0
+    tolerance: PosFloat = 0.3  # m, barycenter to goal
+    timeout_s: PosFloat = 120.0  # per goal
+
+    def ordered(self) -> list[np.ndarray]:
+        """The goals in the order they are flown (a seeded permutation for ``random``)."""
+        idx = np.arange(len(self.points))
+        if self.order == "random":
+            idx = np.random.default_rng(self.seed).permutation(len(self.points))
+        return [np.asarray(self.points[i], dtype=float) for i in idx]
+
+
+class ControlSpec(Section):
+    """The control loop: its rate and how slots are allocated (Eq. (3))."""
+
+    rate_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0
+    allocation: Literal["lap", "ilp"] = "lap"
+    hysteresis_m2: NonNeg = 1e-3
+    dense_limit: int = Field(default=64, ge=2)
+    slot_neighbours: int = Field(default=8, ge=2)
+    # Above this many vehicles, gcs start solves Eq. (3) in a worker thread off the control
+    # loop (the loop keeps the last allocation until the new one lands): an exact assignment
+    # of ~1000 vehicles far from their slots takes longer than a 50 Hz step.
+    offloop_allocation_above: int = Field(default=200, ge=1)
+
+
+class TimeoutsSpec(Section):
+    connect_s: PosFloat = 30.0  # all vehicles healthy before this, or the mission aborts
+    vehicle_lost_s: PosFloat = 1.0  # silent this long: the vehicle leaves the formation
+    rejoin: bool = False  # a vehicle that comes back rejoins (else it is told to land)
+    takeoff_s: PosFloat = 20.0
+    land_s: PosFloat = 20.0
+
