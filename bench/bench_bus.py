@@ -1,7 +1,7 @@
 """Bench: telemetry-to-set-point latency across the zenoh bus, two processes, beside bare zenoh.
 
-    .venv/bin/python bench/bench_bus.py                 # N = 7 and N = 50, 50 Hz, 5 s each
-    .venv/bin/python bench/bench_bus.py --n 7 --duration-s 10
+    .venv/bin/python -m bench.bench_bus                 # N = 7 and N = 50, 50 Hz, 5 s each
+    .venv/bin/python -m bench.bench_bus --n 7 --duration-s 10
 
 Two paths are measured in the same run, each between this process and a child process joined
 by TCP on 127.0.0.1:
@@ -31,6 +31,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 
@@ -43,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 from gcs.bus.keys import KeySpace  # noqa: E402
 from gcs.bus.link_bridge import LinkBridge  # noqa: E402
 from gcs.bus.remote import BusFleet  # noqa: E402
-from gcs.bus.schema import VehicleState, encode  # noqa: E402
+from gcs.bus.schema import Setpoint, VehicleState, encode  # noqa: E402
 from gcs.bus.session import (  # noqa: E402
     QOS_TELEMETRY,
     SessionOptions,
@@ -79,7 +80,7 @@ def vehicle_ids(n: int) -> list[str]:
     return [f"v{i:02d}" for i in range(n)]
 
 
-async def tick(rate_hz: float, seconds: float, body) -> None:
+async def tick(rate_hz: float, seconds: float, body: Callable[[], None]) -> None:
     """Call ``body()`` every 1/rate_hz s (no drift) for ``seconds``."""
     loop = asyncio.get_running_loop()
     period = 1.0 / rate_hz
@@ -100,7 +101,7 @@ async def child_bus(endpoint: str, n: int, rate_hz: float, warmup_s: float, run_
     lat: list[float] = []
     t_record = time.monotonic() + warmup_s
 
-    def on_setpoint(_vid: str, sp) -> None:
+    def on_setpoint(_vid: str, sp: Setpoint) -> None:
         now = time.monotonic()
         if now >= t_record and sp.state_stamp_s is not None:
             lat.append(now - sp.state_stamp_s)

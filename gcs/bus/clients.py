@@ -4,6 +4,9 @@ Each takes the parsed session options and the mission's key space. A function gi
 ``session`` uses it and leaves it open; otherwise it opens one from the options and closes it
 (closing flushes what was published).
 
+The status comes back in its wire form (:func:`query_status`, what ``gcs status`` prints as JSON)
+or as the service's own :class:`~gcs.mission.status.MissionStatus` (:func:`query_mission_status`).
+
 Goals and land requests are published reliably once a subscriber (the planner) is known to be
 there: publishing into an empty bus would silently go nowhere, so the call raises
 :class:`NoListener` instead.
@@ -22,11 +25,13 @@ from gcs.bus.keys import KeySpace
 from gcs.bus.schema import BusMessage, Goal, LandRequest, PayloadError, SwarmStatus, decode, encode
 from gcs.bus.session import QOS_COMMAND, SessionOptions, open_session_async
 from gcs.bus.watch import WatchModel, watch
+from gcs.mission.status import MissionStatus
 
 __all__ = [
     "NoListener",
     "StatusUnavailable",
     "WatchModel",
+    "query_mission_status",
     "query_status",
     "request_land",
     "send_goal",
@@ -162,6 +167,22 @@ async def query_status(
     if not replies:
         raise StatusUnavailable(f"no planner answered on {keys.status_query}")
     raise StatusUnavailable("; ".join(errors))
+
+
+async def query_mission_status(
+    options: SessionOptions,
+    keys: KeySpace,
+    *,
+    timeout_s: float = 3.0,
+    session: zenoh.Session | None = None,
+) -> MissionStatus:
+    """:func:`query_status`, as a :class:`MissionStatus`; raises :class:`StatusUnavailable`
+    (also for a status this reader cannot represent, such as an unknown phase)."""
+    wire = await query_status(options, keys, timeout_s=timeout_s, session=session)
+    try:
+        return wire.to_status()
+    except PayloadError as e:
+        raise StatusUnavailable(f"unreadable status: {e}") from None
 
 
 async def _wait_queryable(querier: zenoh.Querier, wait_s: float) -> None:

@@ -37,6 +37,8 @@ async def run_demo_link(
     duration_s: float | None = None,
     name: str | None = None,
 ) -> None:
+    """Serve ``vehicle_ids`` from a :class:`MemoryLink` on the bus until SIGINT, SIGTERM or
+    ``duration_s`` (s); each vehicle flies its newest set point and reports at ``rate_hz``."""
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -11,7 +11,8 @@ For each vehicle the bridge
 - holds the liveliness token ``P/vehicle/<id>/alive``, so that the planner sees the vehicle
   lost the moment this process dies or its session closes.
 
-Link events go out on ``P/events``; the bridge itself holds ``P/link/<name>``.
+Link events go out on ``P/events`` (mapped by :meth:`~gcs.bus.schema.EventKind.of_link`); the
+bridge itself holds ``P/link/<name>``.
 
 The bridge does not own the links: start them before :meth:`LinkBridge.start`, close them after
 :meth:`LinkBridge.close`. Callbacks of the links run on the loop's thread; zenoh's run on zenoh's
@@ -24,8 +25,9 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -45,8 +47,16 @@ from gcs.bus.schema import (
     decode,
     encode,
 )
-from gcs.bus.session import QOS_COMMAND, QOS_TELEMETRY
-from links.base import CommandError, CommandTimeout, Link, LinkEvent, VehicleHandle
+from gcs.bus.session import QOS_COMMAND, QOS_TELEMETRY, undeclare
+from links.base import (
+    CommandError,
+    CommandTimeout,
+    Link,
+    LinkEvent,
+    VehicleHandle,
+    VehicleTelemetry,
+)
+from links.clock import Clock, LoopClock
 
 __all__ = ["LinkBridge"]
 
@@ -65,7 +75,7 @@ class _Vehicle:
     token: zenoh.LivelinessToken
     seq: int = 0
     last_pub: float = float("-inf")  # loop time of the last state publication, s
-    pending: object | None = None  # newest unpublished VehicleTelemetry
+    pending: VehicleTelemetry | None = None  # newest snapshot not published yet
     timer: asyncio.TimerHandle | None = None
     commands: set[asyncio.Task[None]] = field(default_factory=set)
 
@@ -82,6 +92,8 @@ class LinkBridge:
         command_timeout_s: longest a command coroutine may run before the reply says timeout, s.
         wall: wall clock for ``sent_s`` (UNIX time, s).
         on_setpoint: called with (vehicle_id, set point) after each applied set point (tracing).
+        clock: times ``command_timeout_s`` (default: the loop's clock; tests drive a
+            :class:`~links.clock.ManualClock`). The rate limit runs on the loop's own timers.
     """
 
     def __init__(
@@ -95,6 +107,7 @@ class LinkBridge:
         command_timeout_s: float = 30.0,
         wall: Callable[[], float] = time.time,
         on_setpoint: SetpointObserver | None = None,
+        clock: Clock | None = None,
     ) -> None:
         if max_rate_hz <= 0:
             raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
@@ -106,6 +119,7 @@ class LinkBridge:
         self._command_timeout_s = command_timeout_s
         self._wall = wall
         self._on_setpoint = on_setpoint
+        self._clock: Clock = clock or LoopClock()
         self.counters = BusCounters()
         self._log = RateLimitedLog(log)
         self._inbox = Inbox(Setpoint, self.counters, self._log, f"bridge {self.name}")
@@ -149,10 +163,9 @@ class LinkBridge:
             if v.timer is not None:
                 v.timer.cancel()
             for entity in (v.token, v.cmd_queryable, v.setpoint_sub, v.state_pub):
-                _undeclare(entity)
-        for entity in (self._link_token, self._events_pub):
-            if entity is not None:
-                _undeclare(entity)
+                undeclare(entity)
+        undeclare(self._link_token)
+        undeclare(self._events_pub)
 
     async def __aenter__(self) -> LinkBridge:
         await self.start()
@@ -203,17 +216,17 @@ class LinkBridge:
 
     # telemetry (loop thread)
 
-    def _on_state(self, snapshot: object) -> None:
+    def _on_state(self, snapshot: VehicleTelemetry) -> None:
         if self._closed or self._loop is None:
             return
-        vid = getattr(snapshot, "vehicle_id", None)
-        v = self._vehicles.get(vid) if isinstance(vid, str) else None
+        vid = snapshot.vehicle_id
+        v = self._vehicles.get(vid)
         if v is None:
             handle = self._find_handle(vid)
             if handle is None:
                 self.counters.count_drop("unknown_vehicle")
                 return
-            v = self._add_vehicle(vid, handle, "late")  # type: ignore[arg-type]
+            v = self._add_vehicle(vid, handle, "late")
             if v is None:
                 return
         v.pending = snapshot
@@ -224,9 +237,9 @@ class LinkBridge:
         elif v.timer is None:
             v.timer = self._loop.call_at(due, self._flush_state, v)
 
-    def _find_handle(self, vid: object) -> VehicleHandle | None:
+    def _find_handle(self, vid: str) -> VehicleHandle | None:
         for link in self._links:
-            h = link.vehicles().get(vid)  # type: ignore[arg-type]
+            h = link.vehicles().get(vid)
             if h is not None:
                 return h
         return None
@@ -238,14 +251,12 @@ class LinkBridge:
 
     def _publish_state(self, v: _Vehicle, now: float) -> None:
         snapshot, v.pending = v.pending, None
+        if snapshot is None:
+            return
         v.last_pub = now
         try:
-            connected = bool(v.handle.connected())
             msg = VehicleState.from_telemetry(
-                snapshot,
-                seq=v.seq,
-                sent_s=self._wall(),
-                connected=connected,  # type: ignore[arg-type]
+                snapshot, seq=v.seq, sent_s=self._wall(), connected=bool(v.handle.connected())
             )
         except Exception as e:  # non-finite or absurd values from the link
             self.counters.count_drop("invalid_telemetry", self.keys.state(v.vehicle_id))
@@ -309,7 +320,7 @@ class LinkBridge:
             _reply(
                 query,
                 self.keys.cmd(vid),
-                _result(vid, "unknown", "", CommandStatus.ERROR, "link bridge is shutting down"),
+                _result(vid, CommandStatus.ERROR, detail="link bridge is shutting down"),
             )
 
     def _start_command(self, vid: str, query: zenoh.Query, raw: bytes) -> None:
@@ -319,7 +330,7 @@ class LinkBridge:
             cmd = decode(raw, Command)
         except PayloadError as e:
             self._inbox.reject(key, e.kind.value, str(e))
-            _reply(query, key, _result(vid, "unknown", "", CommandStatus.REJECTED, str(e)))
+            _reply(query, key, _result(vid, CommandStatus.REJECTED, detail=str(e)))
             return
         v = self._vehicles.get(vid)
         if v is None or self._closed:
@@ -328,10 +339,10 @@ class LinkBridge:
                 key,
                 _result(
                     vid,
-                    cmd.command.value,
-                    cmd.request_id,
                     CommandStatus.ERROR,
-                    "link bridge is shutting down",
+                    command=cmd.command.value,
+                    request_id=cmd.request_id,
+                    detail="link bridge is shutting down",
                 ),
             )
             return
@@ -342,7 +353,7 @@ class LinkBridge:
     async def _run_command(self, v: _Vehicle, cmd: Command, query: zenoh.Query) -> None:
         status, detail = CommandStatus.OK, ""
         try:
-            await asyncio.wait_for(_invoke(v.handle, cmd), self._command_timeout_s)
+            await _within(self._clock, self._command_timeout_s, _invoke(v.handle, cmd))
         except CommandTimeout as e:
             status, detail = CommandStatus.TIMEOUT, e.result
         except CommandError as e:
@@ -360,7 +371,13 @@ class LinkBridge:
             _reply(
                 query,
                 self.keys.cmd(v.vehicle_id),
-                _result(v.vehicle_id, cmd.command.value, cmd.request_id, status, detail),
+                _result(
+                    v.vehicle_id,
+                    status,
+                    command=cmd.command.value,
+                    request_id=cmd.request_id,
+                    detail=detail,
+                ),
             )
 
     # events (loop thread)
@@ -368,11 +385,7 @@ class LinkBridge:
     def _on_event(self, vid: str, event: LinkEvent, detail: str) -> None:
         if self._closed:
             return
-        try:
-            kind = EventKind(event.value)
-        except ValueError:
-            kind = EventKind.FAILSAFE
-        self._publish_event(kind, vid, detail)
+        self._publish_event(EventKind.of_link(event), vid, detail)
         v = self._vehicles.get(vid)
         if v is not None and self._loop is not None and v.handle.telemetry() is not None:
             # Re-publish the last snapshot so subscribers see the link's new `connected` view.
@@ -414,8 +427,33 @@ async def _invoke(handle: VehicleHandle, cmd: Command) -> None:
         await handle.emergency_stop()
 
 
+async def _within(clock: Clock, timeout_s: float, coro: Coroutine[Any, Any, None]) -> None:
+    """``asyncio.wait_for`` on an injected clock: await ``coro``; once ``timeout_s`` has passed
+    on ``clock``, cancel it and raise TimeoutError."""
+    work = asyncio.ensure_future(coro)
+    deadline = asyncio.ensure_future(clock.sleep_until(clock.now() + timeout_s))
+    timed_out = False
+    try:
+        await asyncio.wait((work, deadline), return_when=asyncio.FIRST_COMPLETED)
+        timed_out = not work.done()
+    finally:  # also when this task is cancelled: nothing is left running
+        deadline.cancel()
+        if not work.done():
+            work.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await work
+    if timed_out:
+        raise TimeoutError
+    work.result()
+
+
 def _result(
-    vid: str, command: str, request_id: str, status: CommandStatus, detail: str
+    vid: str,
+    status: CommandStatus,
+    *,
+    command: str = "unknown",
+    request_id: str = "",
+    detail: str = "",
 ) -> CommandResult:
     return CommandResult(
         vehicle_id=vid,
@@ -434,10 +472,3 @@ def _reply(query: zenoh.Query, key: str, result: CommandResult) -> None:
     finally:
         with contextlib.suppress(Exception):
             query.drop()
-
-
-def _undeclare(entity: object) -> None:
-    try:
-        entity.undeclare()  # type: ignore[attr-defined]
-    except Exception as e:  # already gone with a closed session
-        log.debug("undeclare %r: %s", entity, e)

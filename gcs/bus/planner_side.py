@@ -1,12 +1,15 @@
 """The planner's own bus endpoints: status out, goals and land requests in, events out.
 
-- :class:`StatusService` publishes :class:`~gcs.bus.schema.SwarmStatus` on ``P/status`` and
-  answers ``P/status/query`` with the current status (from a provider called on the loop).
+- :class:`StatusService` publishes the mission's status on ``P/status`` and answers
+  ``P/status/query`` with the current one (from a provider called on the loop). It takes a
+  :class:`~gcs.mission.status.MissionStatus` and sends its wire form,
+  :class:`~gcs.bus.schema.SwarmStatus`.
 - :class:`MessageSubscriber` delivers each valid message of one type, in order, to a callback on
   the loop; the callback may be a coroutine function. :func:`goal_subscriber` and
   :func:`land_subscriber` build the two the planner needs.
 - :class:`EventPublisher` publishes :class:`~gcs.bus.schema.BusEvent` (failsafes, vehicle lost).
-- :class:`PlannerBus` bundles these with a :class:`~gcs.bus.remote.BusFleet` for the service.
+- :class:`PlannerBus` bundles these with a :class:`~gcs.bus.remote.BusFleet` for the service;
+  it is where the supervisor's :class:`~gcs.mission.status.MissionEvent` becomes a wire event.
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ from gcs.bus.schema import (
     SwarmStatus,
     encode,
 )
-from gcs.bus.session import QOS_COMMAND
+from gcs.bus.session import QOS_COMMAND, undeclare
+from gcs.mission.status import MissionEvent, MissionStatus
 
 __all__ = [
     "EventPublisher",
@@ -47,23 +51,32 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 M = TypeVar("M", bound=BusMessage)
-StatusProvider = Callable[[], SwarmStatus | None]
+# A wire-form status is sent as it is (a relay, a test); a MissionStatus is converted.
+AnyStatus = MissionStatus | SwarmStatus
+StatusProvider = Callable[[], AnyStatus | None]
 
 
 class StatusService:
-    """Publishes the swarm status and serves it on request.
+    """Publishes the mission's status and serves it on request.
 
     ``provider`` is called on the loop for each query; by default the service answers with the
-    status it last published. With no status yet, the query gets an error reply.
+    status it last published. With no status yet, the query gets an error reply. ``wall`` (UNIX
+    time, s) stamps ``sent_s`` when a :class:`MissionStatus` is converted for the wire.
     """
 
     def __init__(
-        self, session: zenoh.Session, keys: KeySpace, provider: StatusProvider | None = None
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        provider: StatusProvider | None = None,
+        *,
+        wall: Callable[[], float] = time.time,
     ) -> None:
         self._session = session
         self.keys = keys
         self._provider = provider
-        self.latest: SwarmStatus | None = None
+        self._wall = wall
+        self.latest: SwarmStatus | None = None  # the last one published, wire form
         self.counters = BusCounters()
         self._log = RateLimitedLog(log)
         self._pub: zenoh.Publisher | None = None
@@ -76,20 +89,32 @@ class StatusService:
         self._queryable = self._session.declare_queryable(self.keys.status_query, self._on_query)
 
     async def close(self) -> None:
-        for e in (self._queryable, self._pub):
-            if e is not None:
-                try:
-                    e.undeclare()
-                except Exception as err:
-                    log.debug("undeclare: %s", err)
+        undeclare(self._queryable)
+        undeclare(self._pub)
         self._queryable = self._pub = None
 
-    def publish(self, status: SwarmStatus) -> None:
-        self.latest = status
+    def wire(self, status: AnyStatus) -> SwarmStatus:
+        """``status`` as sent: stamped now if it is a :class:`MissionStatus`.
+
+        Raises pydantic's ValidationError for values the wire cannot carry.
+        """
+        if isinstance(status, SwarmStatus):
+            return status
+        return SwarmStatus.from_status(status, self._wall())
+
+    def publish(self, status: AnyStatus) -> None:
+        """Publish ``status`` on ``P/status``; one the wire cannot carry is counted and logged."""
+        try:
+            wire = self.wire(status)
+        except Exception as e:
+            self.counters.count_drop("invalid_status")
+            self._log.warning("status-invalid", "status not published: %s", str(e)[:200])
+            return
+        self.latest = wire
         if self._pub is None:
             return
         try:
-            self._pub.put(encode(status))
+            self._pub.put(encode(wire))
             self.counters.count_published()
         except Exception as e:
             self.counters.count_publish_error()
@@ -112,9 +137,13 @@ class StatusService:
             _reply_err(query, "no status yet")
             return
         try:
-            query.reply(
-                self.keys.status_query, encode(status), encoding=zenoh.Encoding.APPLICATION_JSON
-            )
+            payload = encode(self.wire(status))
+        except Exception as e:
+            self.counters.count_drop("invalid_status")
+            _reply_err(query, f"status cannot be sent: {str(e)[:200]}")
+            return
+        try:
+            query.reply(self.keys.status_query, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as e:
             log.debug("status reply not sent: %s", e)
         finally:
@@ -152,12 +181,8 @@ class MessageSubscriber(Generic[M]):
         self._sub = self._session.declare_subscriber(self.key, self._on_sample)
 
     async def close(self) -> None:
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except Exception as e:
-                log.debug("undeclare: %s", e)
-            self._sub = None
+        undeclare(self._sub)
+        self._sub = None
         for t in list(self._tasks):
             t.cancel()
         if self._tasks:
@@ -186,8 +211,11 @@ class MessageSubscriber(Generic[M]):
 
     def _task_done(self, task: asyncio.Task[None]) -> None:
         self._tasks.discard(task)
-        if not task.cancelled() and task.exception() is not None:
-            self._failed(task.exception())  # type: ignore[arg-type]
+        if task.cancelled():
+            return
+        exc = task.exception()
+        if exc is not None:
+            self._failed(exc)
 
     def _failed(self, e: BaseException) -> None:
         self.counters.count_drop("handler_error")
@@ -229,14 +257,11 @@ class EventPublisher:
         self._pub = QOS_COMMAND.publisher(self._session, self.keys.events)
 
     async def close(self) -> None:
-        if self._pub is not None:
-            try:
-                self._pub.undeclare()
-            except Exception as e:
-                log.debug("undeclare: %s", e)
-            self._pub = None
+        undeclare(self._pub)
+        self._pub = None
 
     def publish(self, event: EventKind, vehicle_id: str | None = None, detail: str = "") -> None:
+        """Publish one event (never raises: a failure is counted and logged)."""
         if self._pub is None:
             return
         try:
@@ -260,8 +285,10 @@ class PlannerBus:
     Args:
         vehicle_ids: the mission's vehicles (one :class:`BusVehicleHandle` each in ``fleet``).
         on_goal / on_land: called on the loop for each goal / land request (may be async).
-        status_provider: answers status queries; default: the last published status.
-        fleet_options: passed to :class:`BusFleet` (loss_timeout_s, command_timeout_s, clocks).
+        status_provider: answers status queries with the current :class:`MissionStatus`;
+            default: the last published status.
+        loss_timeout_s, command_timeout_s, monotonic: passed to :class:`BusFleet`.
+        wall: wall clock, UNIX s (``sent_s`` of everything the planner sends).
     """
 
     def __init__(
@@ -273,14 +300,48 @@ class PlannerBus:
         on_goal: Callable[[Goal], Awaitable[None] | None],
         on_land: Callable[[LandRequest], Awaitable[None] | None],
         status_provider: StatusProvider | None = None,
-        **fleet_options: object,
+        loss_timeout_s: float = 1.0,
+        command_timeout_s: float = 35.0,
+        monotonic: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
     ) -> None:
-        self.fleet = BusFleet(session, keys, vehicle_ids, **fleet_options)  # type: ignore[arg-type]
-        self.status = StatusService(session, keys, status_provider)
+        self.fleet = BusFleet(
+            session,
+            keys,
+            vehicle_ids,
+            loss_timeout_s=loss_timeout_s,
+            command_timeout_s=command_timeout_s,
+            monotonic=monotonic,
+            wall=wall,
+        )
+        self.status = StatusService(session, keys, status_provider, wall=wall)
         self.goals = goal_subscriber(session, keys, on_goal)
         self.land = land_subscriber(session, keys, on_land)
-        self.events = EventPublisher(session, keys)
+        self.events = EventPublisher(session, keys, wall=wall)
         self._parts = (self.fleet, self.status, self.goals, self.land, self.events)
+
+    def publish_status(self, status: MissionStatus) -> None:
+        """Publish the mission's status on ``P/status`` (never raises)."""
+        self.status.publish(status)
+
+    def publish_event(
+        self, event: MissionEvent, vehicle_id: str | None = None, detail: str = ""
+    ) -> None:
+        """Publish a mission event on ``P/events`` if the operator sees it there.
+
+        Failsafes go out as ``failsafe``, a vehicle leaving or rejoining the formation as
+        ``vehicle_lost`` / ``vehicle_back`` (:meth:`EventKind.of_mission`), with the detail
+        ``"<event>: <detail>"``; the others are not published. Never raises.
+        """
+        try:
+            event = MissionEvent(event)  # also accepts the event's string value
+        except ValueError:
+            self.events.counters.count_drop("unknown_event")
+            log.warning("not a mission event: %r", event)
+            return
+        kind = EventKind.of_mission(event)
+        if kind is not None:
+            self.events.publish(kind, vehicle_id, f"{event.value}: {detail}")
 
     async def start(self) -> None:
         for p in self._parts:

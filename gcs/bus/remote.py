@@ -41,7 +41,7 @@ from gcs.bus.schema import (
     decode,
     encode,
 )
-from gcs.bus.session import QOS_COMMAND, QOS_SETPOINT
+from gcs.bus.session import QOS_COMMAND, QOS_SETPOINT, Undeclarable, undeclare
 from links.base import CommandError, CommandTimeout, VehicleHandle, VehicleTelemetry
 
 __all__ = ["BusFleet", "BusVehicleHandle"]
@@ -181,7 +181,7 @@ class BusFleet:
         self._token_lock = threading.Lock()
         self._handoff: LoopHandoff | None = None
         self._slots: LatestSlots[str, VehicleTelemetry] | None = None
-        self._entities: list[object] = []
+        self._entities: list[Undeclarable] = []
         self._closed = False
 
     def on_state(self, callback: StateCallback) -> None:
@@ -213,10 +213,7 @@ class BusFleet:
     async def close(self) -> None:
         self._closed = True
         for e in self._entities:
-            try:
-                e.undeclare()  # type: ignore[attr-defined]
-            except Exception as err:
-                log.debug("undeclare %r: %s", e, err)
+            undeclare(e)
         self._entities.clear()
         for h in self.handles.values():
             h._setpoint_pub = None

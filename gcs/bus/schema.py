@@ -5,6 +5,14 @@ message kind), so that any zenoh client in any language can read them. Frames an
 m world ENU, velocities m/s world ENU, times s. ``sent_s`` is the publisher's wall clock (UNIX
 time, s) at publication; ``stamp_s`` is the vehicle's own clock.
 
+Both sides of the bus handle the in-process types: vehicle snapshots are
+:class:`links.base.VehicleTelemetry`, the mission's status is
+:class:`gcs.mission.status.MissionStatus`, events are :class:`links.base.LinkEvent` and
+:class:`gcs.mission.status.MissionEvent`. Each wire model
+converts from and back to its in-process type here (``VehicleState.from_telemetry`` /
+``to_telemetry``, ``SwarmStatus.from_status`` / ``to_status``, ``EventKind.of_link`` /
+``of_mission``), so that each mapping exists once.
+
 Decoding is strict: JSON types must match (no ``"1.0"`` for a number, no ``1`` for a boolean),
 numbers must be finite and inside generous physical bounds, identifiers must be valid key chunks.
 Anything else raises :class:`PayloadError` with a :class:`PayloadErrorKind`, and receivers count
@@ -14,9 +22,12 @@ optional field stays readable; an incompatible change bumps ``v``.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import json
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+import math
+from collections.abc import Callable
+from typing import Annotated, Any, ClassVar, Literal, NoReturn, TypeVar
 
 import numpy as np
 from pydantic import (
@@ -29,7 +40,8 @@ from pydantic import (
 )
 
 from gcs.bus.keys import IDENT_PATTERN
-from links.base import LandedState, VehicleTelemetry
+from gcs.mission.status import MissionEvent, MissionStatus, Phase
+from links.base import LandedState, LinkEvent, VehicleTelemetry
 
 __all__ = [
     "MAX_PAYLOAD_BYTES",
@@ -104,6 +116,14 @@ class BusMessage(BaseModel):
 
 
 class EventKind(str, enum.Enum):
+    """What a :class:`BusEvent` reports: the operator's view of link and mission events.
+
+    The wire keeps this short list rather than every in-process event: a link's events map one
+    to one (:meth:`of_link`); of the mission's, the failsafes become ``failsafe`` and a vehicle
+    leaving or rejoining the formation ``vehicle_lost`` / ``vehicle_back`` (:meth:`of_mission`);
+    goals and land requests are in the status already and do not go out as events.
+    """
+
     VEHICLE_SEEN = "vehicle_seen"
     VEHICLE_LOST = "vehicle_lost"
     VEHICLE_BACK = "vehicle_back"
@@ -111,6 +131,31 @@ class EventKind(str, enum.Enum):
     FAILSAFE = "failsafe"
     LINK_UP = "link_up"
     LINK_DOWN = "link_down"
+
+    @classmethod
+    def of_link(cls, event: LinkEvent) -> EventKind:
+        """The wire kind of a link's event (``failsafe`` for one this table does not know)."""
+        return _LINK_EVENTS.get(event, cls.FAILSAFE)
+
+    @classmethod
+    def of_mission(cls, event: MissionEvent) -> EventKind | None:
+        """The wire kind of a mission event, or None for one that is not published."""
+        if event.is_failsafe:
+            return cls.FAILSAFE
+        return _MISSION_EVENTS.get(event)
+
+
+_LINK_EVENTS: dict[LinkEvent, EventKind] = {
+    LinkEvent.VEHICLE_SEEN: EventKind.VEHICLE_SEEN,
+    LinkEvent.VEHICLE_LOST: EventKind.VEHICLE_LOST,
+    LinkEvent.VEHICLE_BACK: EventKind.VEHICLE_BACK,
+    LinkEvent.DUPLICATE_ID: EventKind.DUPLICATE_ID,
+}
+# Mission events published besides the failsafes (MissionEvent.is_failsafe).
+_MISSION_EVENTS: dict[MissionEvent, EventKind] = {
+    MissionEvent.VEHICLE_LOST: EventKind.VEHICLE_LOST,
+    MissionEvent.VEHICLE_BACK: EventKind.VEHICLE_BACK,
+}
 
 
 class CommandName(str, enum.Enum):
@@ -131,13 +176,18 @@ class CommandStatus(str, enum.Enum):
 
 
 class VehicleState(BusMessage):
-    """``P/vehicle/<id>/state``: one vehicle's snapshot (see :class:`links.base.VehicleTelemetry`).
+    """``P/vehicle/<id>/state``: one :class:`links.base.VehicleTelemetry` snapshot on the wire.
 
-    ``seq`` counts this vehicle's publications by its bridge; ``connected`` is the link's own
-    view (heard within its link-loss timeout).
+    Every telemetry field is carried under its own name, except ``received_s``: each receiver
+    stamps its own arrival time (:meth:`to_telemetry`). The bus adds ``seq`` (this vehicle's
+    publications by its bridge), ``sent_s`` and ``connected`` (the link's own view: heard within
+    its link-loss timeout). The field types below carry the wire's bounds; the conversions are
+    derived from the telemetry type's fields, so a field added there is carried once it is
+    declared here (a test checks that none is missing).
     """
 
     TYPE: ClassVar[str] = "vehicle_state"
+    BUS_FIELDS: ClassVar[frozenset[str]] = frozenset({"v", "type", "seq", "sent_s", "connected"})
     type: Literal["vehicle_state"] = "vehicle_state"
     vehicle_id: Ident
     seq: Seq
@@ -158,40 +208,53 @@ class VehicleState(BusMessage):
     def from_telemetry(
         cls, t: VehicleTelemetry, *, seq: int, sent_s: float, connected: bool
     ) -> VehicleState:
-        """Raises pydantic ValidationError if the snapshot holds non-finite or absurd values."""
-        return cls(
-            vehicle_id=t.vehicle_id,
-            seq=seq,
-            stamp_s=float(t.stamp_s),
-            sent_s=sent_s,
-            position=_vec(t.position),
-            velocity=_vec(t.velocity),
-            battery_v=t.battery_v,
-            battery_remaining=t.battery_remaining,
-            armed=bool(t.armed),
-            mode=str(t.mode)[:64],
-            landed=t.landed,
-            link_quality=float(t.link_quality),
-            autopilot=str(t.autopilot)[:64],
-            connected=connected,
-        )
+        """The wire form of ``t``; ``sent_s`` UNIX time, s.
+
+        Raises pydantic's ValidationError if the snapshot holds non-finite or absurd values.
+        """
+        values = {name: getattr(t, name) for name in _CARRIED}
+        for name, to_wire in _TO_WIRE.items():
+            values[name] = to_wire(values[name])
+        return cls(**values, seq=seq, sent_s=sent_s, connected=connected)
 
     def to_telemetry(self, received_s: float) -> VehicleTelemetry:
-        """``received_s``: the receiver's monotonic clock at arrival, s."""
-        return VehicleTelemetry(
-            vehicle_id=self.vehicle_id,
-            stamp_s=self.stamp_s,
-            received_s=received_s,
-            position=None if self.position is None else np.array(self.position, dtype=float),
-            velocity=None if self.velocity is None else np.array(self.velocity, dtype=float),
-            battery_v=self.battery_v,
-            battery_remaining=self.battery_remaining,
-            armed=self.armed,
-            mode=self.mode,
-            landed=self.landed,
-            link_quality=self.link_quality,
-            autopilot=self.autopilot,
-        )
+        """The snapshot back; ``received_s``: the receiver's monotonic clock at arrival, s."""
+        values = {name: getattr(self, name) for name in _CARRIED}
+        for name, from_wire in _FROM_WIRE.items():
+            values[name] = from_wire(values[name])
+        return VehicleTelemetry(**values, received_s=received_s)
+
+
+def _vec(v: np.ndarray | None) -> tuple[float, float, float] | None:
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=float).reshape(3)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def _array(v: tuple[float, float, float] | None) -> np.ndarray | None:
+    return None if v is None else np.array(v, dtype=float)
+
+
+def _name(v: object) -> str:
+    return str(v)[:64]
+
+
+# VehicleTelemetry fields that stay local: every receiver stamps its own arrival time.
+_LOCAL_ONLY = frozenset({"received_s"})
+_CARRIED = tuple(f.name for f in dataclasses.fields(VehicleTelemetry) if f.name not in _LOCAL_ONLY)
+# Conversions where the in-process and the wire types differ (numpy arrays, numpy scalars,
+# free-length names); every other field crosses as it is.
+_TO_WIRE: dict[str, Callable[[Any], object]] = {
+    "stamp_s": float,
+    "position": _vec,
+    "velocity": _vec,
+    "armed": bool,
+    "mode": _name,
+    "link_quality": float,
+    "autopilot": _name,
+}
+_FROM_WIRE: dict[str, Callable[[Any], object]] = {"position": _array, "velocity": _array}
 
 
 class Setpoint(BusMessage):
@@ -240,11 +303,20 @@ class CommandResult(BusMessage):
     detail: Text = ""
 
 
-class SwarmStatus(BusMessage):
-    """``P/status`` and the reply of ``P/status/query``.
+Count = Annotated[int, Field(ge=0, le=1_000_000)]
+Idents = Annotated[tuple[Ident, ...], Field(max_length=10_000)]
 
-    ``allocation`` maps vehicle id to formation slot index; ``goal`` is m world ENU;
-    ``formation_error_m`` and ``min_separation_m`` are m (None before they can be computed).
+
+class SwarmStatus(BusMessage):
+    """``P/status`` and the reply of ``P/status/query``: a :class:`MissionStatus` on the wire.
+
+    Field by field: ``phase`` is the :class:`~gcs.mission.status.Phase` value; ``goal`` m world
+    ENU; ``allocation`` vehicle id -> formation slot index; ``formation_error_m``,
+    ``min_separation_m`` (now) and ``lowest_separation_m`` (over the run) m, None before they can
+    be computed; ``vehicles_connected`` / ``vehicles_active`` (flying in the formation) /
+    ``vehicles_lost``; ``detail`` is the status message; ``sent_s`` UNIX time, s.
+    ``goals_total``, ``vehicles_active`` and ``lowest_separation_m`` were added in a minor
+    revision of version 1: older publishers leave them out.
     """
 
     TYPE: ClassVar[str] = "swarm_status"
@@ -252,16 +324,76 @@ class SwarmStatus(BusMessage):
     mission: Name = ""
     phase: Name
     goal: Position | None = None
-    goal_index: Annotated[int, Field(ge=0, le=1_000_000)] | None = None
+    goal_index: Count | None = None
+    goals_total: Count | None = None
     allocation: Annotated[
         dict[Ident, Annotated[int, Field(ge=0, le=100_000)]], Field(max_length=10_000)
     ] = Field(default_factory=dict)
     formation_error_m: Metres | None = None
     min_separation_m: Metres | None = None
-    vehicles_connected: Annotated[tuple[Ident, ...], Field(max_length=10_000)] = ()
-    vehicles_lost: Annotated[tuple[Ident, ...], Field(max_length=10_000)] = ()
+    lowest_separation_m: Metres | None = None
+    vehicles_connected: Idents = ()
+    vehicles_active: Idents = ()
+    vehicles_lost: Idents = ()
     detail: Text = ""
     sent_s: Seconds
+
+    @classmethod
+    def from_status(cls, status: MissionStatus, sent_s: float) -> SwarmStatus:
+        """The wire form of ``status``, sent at ``sent_s`` (UNIX time, s).
+
+        Non-finite distances become None (unknown); the message is cut to 1024 characters.
+        Raises pydantic's ValidationError for values the wire cannot carry (an absurd goal, an
+        invalid vehicle id).
+        """
+        return cls(
+            mission=status.mission[:64],
+            phase=Phase(status.phase).value,
+            goal=None if status.goal is None else tuple(status.goal),
+            goal_index=status.goal_index,
+            goals_total=status.goals_total,
+            allocation=dict(status.allocation),
+            formation_error_m=_metres(status.formation_error_m),
+            min_separation_m=_metres(status.min_separation_m),
+            lowest_separation_m=_metres(status.lowest_separation_m),
+            vehicles_connected=tuple(status.connected),
+            vehicles_active=tuple(status.active),
+            vehicles_lost=tuple(status.lost),
+            detail=status.message[:1024],
+            sent_s=sent_s,
+        )
+
+    def to_status(self) -> MissionStatus:
+        """The status back, as the rest of the service handles it.
+
+        Fields an older publisher left out take the :class:`MissionStatus` defaults. Raises
+        :class:`PayloadError` (``invalid``) for a phase this reader does not know.
+        """
+        try:
+            phase = Phase(self.phase)
+        except ValueError:
+            raise PayloadError(
+                PayloadErrorKind.INVALID, f"{self.TYPE}.phase: unknown phase {self.phase!r}"
+            ) from None
+        return MissionStatus(
+            mission=self.mission,
+            phase=phase,
+            goal_index=self.goal_index or 0,
+            goals_total=self.goals_total or 0,
+            goal=self.goal,
+            connected=self.vehicles_connected,
+            active=self.vehicles_active,
+            lost=self.vehicles_lost,
+            formation_error_m=self.formation_error_m,
+            min_separation_m=self.min_separation_m,
+            lowest_separation_m=self.lowest_separation_m,
+            allocation=dict(self.allocation),
+            message=self.detail,
+        )
+
+
+def _metres(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
 
 
 class Goal(BusMessage):
@@ -313,19 +445,12 @@ MESSAGE_TYPES: dict[str, type[BusMessage]] = {
 M = TypeVar("M", bound=BusMessage)
 
 
-def _vec(v: np.ndarray | None) -> tuple[float, float, float] | None:
-    if v is None:
-        return None
-    a = np.asarray(v, dtype=float).reshape(3)
-    return (float(a[0]), float(a[1]), float(a[2]))
-
-
 def encode(msg: BusMessage) -> bytes:
     """The UTF-8 JSON payload of ``msg`` (every field, nulls included)."""
     return msg.model_dump_json().encode()
 
 
-def _reject_constant(name: str) -> Any:
+def _reject_constant(name: str) -> NoReturn:
     raise ValueError(f"non-finite number {name} is not allowed")
 
 

@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import zenoh
 
@@ -30,12 +32,16 @@ __all__ = [
     "BusConfigError",
     "Qos",
     "SessionOptions",
+    "Undeclarable",
     "build_config",
     "endpoints_arg",
     "listen_locators",
     "open_session",
     "open_session_async",
+    "undeclare",
 ]
+
+log = logging.getLogger(__name__)
 
 _MODES = ("peer", "client", "router")
 
@@ -175,10 +181,41 @@ class Qos:
 
 # Telemetry and set points are latest-value streams: a stale sample is worthless, so under
 # congestion zenoh drops rather than queues, and express skips batching for latency.
-QOS_TELEMETRY = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA_HIGH, True, False)
-QOS_SETPOINT = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.INTERACTIVE_HIGH, True, False)
+QOS_TELEMETRY = Qos(
+    congestion_control=zenoh.CongestionControl.DROP,
+    priority=zenoh.Priority.DATA_HIGH,
+    express=True,
+    reliable=False,
+)
+QOS_SETPOINT = Qos(
+    congestion_control=zenoh.CongestionControl.DROP,
+    priority=zenoh.Priority.INTERACTIVE_HIGH,
+    express=True,
+    reliable=False,
+)
 # Commands, goals, land requests, events and status: each one matters, so block and deliver.
-QOS_COMMAND = Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_HIGH, True, True)
+QOS_COMMAND = Qos(
+    congestion_control=zenoh.CongestionControl.BLOCK,
+    priority=zenoh.Priority.INTERACTIVE_HIGH,
+    express=True,
+    reliable=True,
+)
+
+
+class Undeclarable(Protocol):
+    """A zenoh declaration: publisher, subscriber, queryable, querier, liveliness token."""
+
+    def undeclare(self) -> None: ...
+
+
+def undeclare(entity: Undeclarable | None) -> None:
+    """Withdraw one declaration; one already gone with its closed session is only logged."""
+    if entity is None:
+        return
+    try:
+        entity.undeclare()
+    except Exception as e:
+        log.debug("undeclare %r: %s", entity, e)
 
 
 def endpoints_arg(values: Sequence[str] | None) -> tuple[str, ...]:

@@ -1,8 +1,9 @@
-"""``gcs watch``: every vehicle's state and the swarm status, read from the bus.
+"""``gcs watch``: every vehicle's state and the mission's status, read from the bus.
 
-:class:`WatchModel` holds what has been seen (newest state per vehicle, newest status, recent
-events, which bridges are alive) and renders it either as a rich table (terminal) or as plain
-lines (pipes, logs, tests). :func:`watch` wires it to a session.
+:class:`WatchModel` holds what has been seen (newest state per vehicle, newest status as a
+:class:`~gcs.mission.status.MissionStatus`, recent events, which bridges are alive) and renders
+it either as a rich table (terminal) or as plain lines (pipes, logs, tests). :func:`watch` wires
+it to a session.
 """
 
 from __future__ import annotations
@@ -16,15 +17,16 @@ from collections.abc import Callable
 from typing import TextIO
 
 import zenoh
-from rich.console import Console, Group
+from rich.console import Console, Group, RenderableType
 from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace
-from gcs.bus.schema import BusEvent, SwarmStatus, VehicleState
-from gcs.bus.session import SessionOptions, open_session_async
+from gcs.bus.schema import BusEvent, PayloadError, SwarmStatus, VehicleState
+from gcs.bus.session import SessionOptions, Undeclarable, open_session_async, undeclare
+from gcs.mission.status import MissionStatus
 
 __all__ = ["WatchModel", "watch"]
 
@@ -57,7 +59,7 @@ class WatchModel:
         self.received_s: dict[str, float] = {}
         self.alive: dict[str, bool] = {}
         self.links: set[str] = set()
-        self.status: SwarmStatus | None = None
+        self.status: MissionStatus | None = None
         self.events: deque[BusEvent] = deque(maxlen=max_events)
         self.counters = BusCounters()
         self.dirty: set[str] = set()
@@ -69,7 +71,7 @@ class WatchModel:
         self.states[vid], self.received_s[vid] = item
         self.dirty.add(vid)
 
-    def on_status(self, _key: str, status: SwarmStatus) -> None:
+    def on_status(self, _key: str, status: MissionStatus) -> None:
         self.status = status
         self.status_dirty = True
 
@@ -113,12 +115,12 @@ class WatchModel:
         if st is None:
             return "status (none yet)"
         return (
-            f"status mission={st.mission or '-'} phase={st.phase} goal={_vec(st.goal)} "
-            f"goal_index={st.goal_index if st.goal_index is not None else '-'} "
+            f"status mission={st.mission or '-'} phase={st.phase.value} goal={_vec(st.goal)} "
+            f"goal_index={st.goal_index} "
             f"formation_error={_opt(st.formation_error_m, '{:.2f}m')} "
             f"min_separation={_opt(st.min_separation_m, '{:.2f}m')} "
-            f"connected={len(st.vehicles_connected)} lost={len(st.vehicles_lost)}"
-            + (f" detail={st.detail}" if st.detail else "")
+            f"connected={len(st.connected)} lost={len(st.lost)}"
+            + (f" detail={st.message}" if st.message else "")
         )
 
     @staticmethod
@@ -178,9 +180,9 @@ class WatchModel:
                 s.autopilot,
                 f"{now - self.received_s[vid]:.2f}",
             )
-        parts: list[object] = [table, Text(self.status_line())]
+        parts: list[RenderableType] = [table, Text(self.status_line())]
         parts += [Text(self.event_line(e), style="yellow") for e in self.events]
-        return Group(*parts)  # type: ignore[arg-type]
+        return Group(*parts)
 
 
 async def watch(
@@ -215,7 +217,7 @@ async def watch(
     status_in = Inbox(SwarmStatus, m.counters, rlog, "watch")
     events_in = Inbox(BusEvent, m.counters, rlog, "watch")
     state_slots: LatestSlots[str, tuple[VehicleState, float]] = LatestSlots(handoff, m.on_state)
-    status_slot: LatestSlots[str, SwarmStatus] = LatestSlots(handoff, m.on_status)
+    status_slot: LatestSlots[str, MissionStatus] = LatestSlots(handoff, m.on_status)
 
     def emit_event(ev: BusEvent) -> None:
         m.on_event(ev)
@@ -238,9 +240,16 @@ async def watch(
 
     def on_status(sample: zenoh.Sample) -> None:
         try:
-            msg = status_in.decode(str(sample.key_expr), sample.payload.to_bytes())
-            if msg is not None:
-                status_slot.put("status", msg)
+            key = str(sample.key_expr)
+            msg = status_in.decode(key, sample.payload.to_bytes())
+            if msg is None:
+                return
+            try:
+                status = msg.to_status()
+            except PayloadError as e:  # a phase this reader does not know
+                status_in.reject(key, e.kind.value, str(e))
+                return
+            status_slot.put("status", status)
         except Exception as e:
             m.counters.count_drop("internal")
             rlog.warning("watch-status", "watch: %r", e)
@@ -257,7 +266,7 @@ async def watch(
     def on_token(sample: zenoh.Sample) -> None:
         handoff.call(m.on_token, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-    entities: list[object] = []
+    entities: list[Undeclarable] = []
     try:
         entities.append(session.declare_subscriber(keys.all_states, on_state))
         entities.append(session.declare_subscriber(keys.status, on_status))
@@ -284,10 +293,7 @@ async def watch(
                     live.update(m.renderable())
     finally:
         for e in entities:
-            try:
-                e.undeclare()  # type: ignore[attr-defined]
-            except Exception as err:
-                log.debug("undeclare: %s", err)
+            undeclare(e)
         if own:
             await asyncio.to_thread(session.close)
     return m

@@ -16,14 +16,10 @@ from gcs.bus.link_bridge import LinkBridge
 from gcs.bus.remote import BusFleet
 from gcs.bus.schema import BusEvent, EventKind, decode
 from links.base import CommandError, CommandTimeout, LandedState, LinkEvent
+from links.clock import ManualClock
 from links.memory import MemoryLink
-from tests.support.bus import (
-    connecting_session,
-    listening_session,
-    run,
-    session_pair,
-    wait_until,
-)
+from tests.support.aio import run
+from tests.support.bus import connecting_session, listening_session, session_pair, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -45,9 +41,10 @@ def test_telemetry_setpoints_and_commands():
         with session_pair() as (link_side, planner_side, _):
             link = MemoryLink(["v1", "v2"])
             await link.start()
+            clock = ManualClock()  # the bridge's command timeouts: 30 s that take no time
             async with (
                 LinkBridge(
-                    link_side, link, KEYS, max_rate_hz=50.0, command_timeout_s=0.5
+                    link_side, link, KEYS, max_rate_hz=50.0, command_timeout_s=30.0, clock=clock
                 ) as bridge,
                 BusFleet(planner_side, KEYS, ["v1", "v2", "ghost"], command_timeout_s=5.0) as fleet,
             ):
@@ -100,8 +97,13 @@ def test_telemetry_setpoints_and_commands():
                 assert info.value.result == "MAV_RESULT_TEMPORARILY_REJECTED"
                 assert info.value.vehicle_id == "v2" and info.value.command == "arm"
                 v2.hang.add("land")
-                with pytest.raises(CommandTimeout):
-                    await h2.land()
+                landing = asyncio.create_task(h2.land())
+                await wait_until(lambda: clock.next_deadline() == 30.0)  # the bridge waits
+                assert v2.commands[-1] == ("land", None)
+                clock.advance(30.0)
+                with pytest.raises(CommandTimeout) as info:
+                    await landing
+                assert "30 s" in info.value.result
                 with pytest.raises(CommandError) as info:
                     await fleet.handles["ghost"].hold()
                 assert "no link bridge" in info.value.result

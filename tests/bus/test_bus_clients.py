@@ -13,6 +13,7 @@ import zenoh
 from gcs.bus.clients import (
     NoListener,
     StatusUnavailable,
+    query_mission_status,
     query_status,
     request_land,
     send_goal,
@@ -22,32 +23,33 @@ from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
 from gcs.bus.planner_side import EventPublisher, PlannerBus, StatusService
 from gcs.bus.remote import BusFleet
-from gcs.bus.schema import EventKind, SwarmStatus
+from gcs.bus.schema import BusEvent, EventKind, SwarmStatus, decode
 from gcs.bus.session import BusConfigError, SessionOptions, build_config, open_session
 from gcs.bus.watch import WatchModel
+from gcs.mission.status import MissionEvent, MissionStatus, Phase
 from links.base import LandedState
 from links.memory import MemoryLink
-from tests.support.bus import listening_session, run, wait_until
+from tests.support.aio import run
+from tests.support.bus import listening_session, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 
 KEYS = KeySpace.for_mission("cli")
 
 
-def _status(**kw) -> SwarmStatus:
-    base = dict(
-        mission="cli",
-        phase="fly_goals",
-        goal=(1.0, 2.0, 3.0),
-        goal_index=1,
-        allocation={"v1": 0, "v2": 1},
-        formation_error_m=0.12,
-        min_separation_m=1.4,
-        vehicles_connected=("v1", "v2"),
-        sent_s=1.0,
-    )
-    base.update(kw)
-    return SwarmStatus(**base)
+STATUS = MissionStatus(
+    mission="cli",
+    phase=Phase.GOALS,
+    goal=(1.0, 2.0, 3.0),
+    goal_index=1,
+    goals_total=3,
+    allocation={"v1": 0, "v2": 1},
+    formation_error_m=0.12,
+    min_separation_m=1.4,
+    lowest_separation_m=1.1,
+    connected=("v1", "v2"),
+    active=("v1", "v2"),
+)
 
 
 def test_goal_land_and_status_clients_reach_the_planner():
@@ -72,9 +74,11 @@ def test_goal_land_and_status_clients_reach_the_planner():
                 await request_land(client, KEYS, reason="battery low")
                 await wait_until(lambda: lands)
                 assert lands[0].reason == "battery low"
-                planner.status.publish(_status())
-                got = await query_status(client, KEYS)
-                assert got == _status()
+                planner.publish_status(STATUS)
+                got = await query_status(client, KEYS)  # the wire form, stamped when sent
+                assert got.phase == "goals" and got.sent_s > 0
+                assert got.to_status() == STATUS
+                assert await query_mission_status(client, KEYS) == STATUS
                 with pytest.raises(ValueError):
                     await send_goal(client, KEYS, float("nan"), 0.0, 0.0)
         finally:
@@ -119,6 +123,62 @@ def test_status_provider_failure_is_an_error_reply():
     run(main())
 
 
+def test_status_provider_answers_with_the_mission_status():
+    async def main():
+        s = open_session()
+        try:
+            current = [STATUS]
+            svc = StatusService(s, KEYS, provider=lambda: current[0], wall=lambda: 123.0)
+            await svc.start()
+            got = await query_status(SessionOptions(), KEYS, session=s)
+            assert got.sent_s == 123.0 and got.to_status() == STATUS
+            # One the wire cannot carry is an error reply, not a crash.
+            current[0] = MissionStatus(allocation={"not/an/id": 0})
+            with pytest.raises(StatusUnavailable, match="cannot be sent"):
+                await query_status(SessionOptions(), KEYS, session=s)
+            # A status of a phase this reader does not know.
+            current[0] = SwarmStatus(phase="warp", sent_s=1.0)
+            with pytest.raises(StatusUnavailable, match="unknown phase"):
+                await query_mission_status(SessionOptions(), KEYS, session=s)
+            await svc.close()
+        finally:
+            s.close()
+
+    run(main())
+
+
+def test_mission_events_are_published_as_bus_events():
+    async def main():
+        s = open_session()
+        try:
+            events: list[BusEvent] = []
+            sub = s.declare_subscriber(
+                KEYS.events, lambda x: events.append(decode(x.payload.to_bytes(), BusEvent))
+            )
+            async with PlannerBus(
+                s, KEYS, ["v1"], on_goal=print, on_land=print, wall=lambda: 5.0
+            ) as planner:
+                planner.publish_event(MissionEvent.GOAL, None, "[1, 2, 3]")  # not an operator's
+                planner.publish_event(MissionEvent.VEHICLE_LOST, "v1", "left the formation")
+                planner.publish_event(MissionEvent.LAND_TIMEOUT, None, "after 30 s")
+                planner.publish_event("interrupted", None, "landing everyone")  # its value too
+                planner.publish_event("no_such_event", None, "")  # counted, not raised
+                # One publisher, reliable: the last one's arrival means all have arrived.
+                await wait_until(lambda: len(events) >= 3)
+            sub.undeclare()
+            assert [(e.event, e.vehicle_id, e.detail) for e in events] == [
+                (EventKind.VEHICLE_LOST, "v1", "vehicle_lost: left the formation"),
+                (EventKind.FAILSAFE, None, "land_timeout: after 30 s"),
+                (EventKind.FAILSAFE, None, "interrupted: landing everyone"),
+            ]
+            assert all(e.source == "planner" and e.sent_s == 5.0 for e in events)
+            assert planner.events.counters.dropped == {"unknown_event": 1}
+        finally:
+            s.close()
+
+    run(main())
+
+
 def test_watch_plain_prints_vehicle_states_status_and_events():
     async def main():
         link_s, ep = listening_session()
@@ -154,7 +214,8 @@ def test_watch_plain_prints_vehicle_states_status_and_events():
                             landed=LandedState.IN_AIR,
                             autopilot="px4",
                         )
-                    status.publish(_status())
+                    status.publish(SwarmStatus(phase="warp", sent_s=1.0))  # unknown: dropped
+                    status.publish(STATUS)
                     events.publish(EventKind.FAILSAFE, "v2", "geofence")
                     text = out.getvalue()
                     return all(
@@ -165,13 +226,16 @@ def test_watch_plain_prints_vehicle_states_status_and_events():
                             "mode=OFFBOARD",
                             "batt=12.3V/80%",
                             "status mission=cli",
-                            "phase=fly_goals",
+                            "phase=goals",
+                            "goal_index=1",
                             "event failsafe vehicle=v2",
                         )
                     )
 
                 await wait_until(shown)
                 assert "bridge-w" in model.links
+                assert model.status == STATUS
+                assert model.counters.dropped_by_key[KEYS.status] >= 1  # the unknown phase
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
             await status.close()

@@ -37,8 +37,10 @@ from gcs.bus.schema import (
 )
 from gcs.bus.session import SessionOptions, open_session
 from gcs.bus.watch import WatchModel, watch
+from gcs.mission.status import MissionStatus, Phase
 from links.memory import MemoryLink
-from tests.support.bus import listening_session, run, wait_until
+from tests.support.aio import run
+from tests.support.bus import listening_session, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -79,7 +81,7 @@ def _garbage(valid: bytes) -> list[bytes]:
 VALID = {
     "state": VehicleState(vehicle_id="v1", seq=1, stamp_s=1.5, sent_s=1.5, position=(42, 0, 1)),
     "setpoint": Setpoint(vehicle_id="v1", seq=1, velocity=(1.5, 4.0, 4.0), sent_s=1.5),
-    "status": SwarmStatus(phase="fly", sent_s=1.5, goal=(1.5, 0, 2)),
+    "status": SwarmStatus(phase="goals", sent_s=1.5, goal=(1.5, 0, 2)),
     "goal": Goal(position=(1.5, 2.0, 3.0), sent_s=1.5, source="hostile"),
     "land": LandRequest(reason="x", sent_s=1.5),
     "events": BusEvent(event=EventKind.FAILSAFE, detail="marker", sent_s=1.5),
@@ -194,11 +196,12 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
                 res = decode(oks[0].payload.to_bytes(), CommandResult)
                 assert res.status is CommandStatus.REJECTED
             # A garbage status query is still answered with the status.
-            planner.status.publish(SwarmStatus(phase="hold", sent_s=2.0))
+            planner.publish_status(MissionStatus(phase=Phase.LAND, message="after garbage"))
             replies = await asyncio.to_thread(
                 lambda: list(hostile.get(KEYS.status_query, payload=b"\xff", timeout=10.0))
             )
-            assert decode(replies[0].ok.payload.to_bytes(), SwarmStatus).phase == "hold"
+            got = decode(replies[0].ok.payload.to_bytes(), SwarmStatus).to_status()
+            assert got == MissionStatus(phase=Phase.LAND, message="after garbage")
 
             # Everything still works end to end.
             h = planner.fleet.handles["v1"]

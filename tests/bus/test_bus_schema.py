@@ -1,8 +1,10 @@
-"""Bus payloads: every message round-trips, and every kind of bad payload is refused typed."""
+"""Bus payloads: every message round-trips, every kind of bad payload is refused typed, and the
+wire forms carry the in-process types (telemetry, mission status, events) without loss."""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 
@@ -32,7 +34,8 @@ from gcs.bus.schema import (
     decode_any,
     encode,
 )
-from links.base import LandedState, VehicleTelemetry
+from gcs.mission.status import MissionEvent, MissionStatus, Phase
+from links.base import LandedState, LinkEvent, VehicleTelemetry
 
 ids = st.from_regex(r"\A[A-Za-z0-9_.\-]{1,16}\Z")
 names = st.text(max_size=64)
@@ -99,10 +102,13 @@ messages = st.one_of(
         phase=names,
         goal=st.none() | positions,
         goal_index=st.none() | st.integers(0, 1000),
+        goals_total=st.none() | st.integers(0, 1000),
         allocation=st.dictionaries(ids, st.integers(0, 1000), max_size=8),
         formation_error_m=st.none() | st.floats(0, 1e6, allow_nan=False),
         min_separation_m=st.none() | st.floats(0, 1e6, allow_nan=False),
+        lowest_separation_m=st.none() | st.floats(0, 1e6, allow_nan=False),
         vehicles_connected=st.lists(ids, max_size=8).map(tuple),
+        vehicles_active=st.lists(ids, max_size=8).map(tuple),
         vehicles_lost=st.lists(ids, max_size=8).map(tuple),
         detail=texts,
         sent_s=times,
@@ -200,6 +206,13 @@ def test_takeoff_needs_altitude_and_extra_fields_are_ignored():
     assert cmd.command is CommandName.ARM
 
 
+def test_vehicle_state_carries_every_telemetry_field():
+    # A field added to VehicleTelemetry must be declared on the wire too (same name), or this
+    # fails; only the receiver's own arrival time stays local.
+    telemetry = {f.name for f in dataclasses.fields(VehicleTelemetry)} - {"received_s"}
+    assert set(VehicleState.model_fields) - VehicleState.BUS_FIELDS == telemetry
+
+
 def test_telemetry_conversion_keeps_every_field():
     t = VehicleTelemetry(
         vehicle_id="cf1",
@@ -215,27 +228,27 @@ def test_telemetry_conversion_keeps_every_field():
         link_quality=0.93,
         autopilot="crazyflie",
     )
+    defaults = VehicleTelemetry(vehicle_id="x", stamp_s=0.0, received_s=0.0)
+    for f in dataclasses.fields(VehicleTelemetry):  # the sample exercises every field
+        if f.name not in ("position", "velocity"):
+            assert getattr(t, f.name) != getattr(defaults, f.name), f.name
     msg = VehicleState.from_telemetry(t, seq=7, sent_s=1.7e9, connected=True)
+    assert (msg.seq, msg.sent_s, msg.connected) == (7, 1.7e9, True)
     back = decode(encode(msg), VehicleState).to_telemetry(received_s=200.0)
     assert back.received_s == 200.0
-    for f in (
-        "vehicle_id",
-        "stamp_s",
-        "battery_v",
-        "battery_remaining",
-        "armed",
-        "mode",
-        "landed",
-        "link_quality",
-        "autopilot",
-    ):
-        assert getattr(back, f) == getattr(t, f), f
-    np.testing.assert_array_equal(back.position, t.position)
-    np.testing.assert_array_equal(back.velocity, t.velocity)
+    for f in dataclasses.fields(VehicleTelemetry):
+        if f.name == "received_s":
+            continue
+        if isinstance(getattr(t, f.name), np.ndarray):
+            np.testing.assert_array_equal(getattr(back, f.name), getattr(t, f.name))
+        else:
+            assert getattr(back, f.name) == getattr(t, f.name), f.name
 
 
 def test_non_finite_telemetry_cannot_be_encoded():
-    t = VehicleTelemetry("v1", 0.0, 0.0, position=np.array([math.nan, 0.0, 0.0]))
+    t = VehicleTelemetry(
+        vehicle_id="v1", stamp_s=0.0, received_s=0.0, position=np.array([math.nan, 0.0, 0.0])
+    )
     with pytest.raises(ValueError):
         VehicleState.from_telemetry(t, seq=0, sent_s=0.0, connected=True)
 
@@ -252,3 +265,112 @@ def test_key_space():
             validate_ident(bad)
     with pytest.raises(ValueError):
         KeySpace("swarm/**")
+
+
+# MissionStatus field -> SwarmStatus field. A field added to MissionStatus must be carried.
+STATUS_WIRE_NAMES = {
+    "mission": "mission",
+    "phase": "phase",
+    "goal_index": "goal_index",
+    "goals_total": "goals_total",
+    "goal": "goal",
+    "connected": "vehicles_connected",
+    "active": "vehicles_active",
+    "lost": "vehicles_lost",
+    "formation_error_m": "formation_error_m",
+    "min_separation_m": "min_separation_m",
+    "lowest_separation_m": "lowest_separation_m",
+    "allocation": "allocation",
+    "message": "detail",
+}
+
+
+def test_swarm_status_carries_every_mission_status_field():
+    assert {f.name for f in dataclasses.fields(MissionStatus)} == set(STATUS_WIRE_NAMES)
+    wire = set(SwarmStatus.model_fields) - {"v", "type", "sent_s"}
+    assert wire == set(STATUS_WIRE_NAMES.values())
+
+
+metres = st.none() | st.floats(0, 1e6, allow_nan=False)
+statuses = st.builds(
+    MissionStatus,
+    mission=ids,
+    phase=st.sampled_from(Phase),
+    goal_index=st.integers(0, 1000),
+    goals_total=st.integers(0, 1000),
+    goal=st.none() | positions,
+    connected=st.lists(ids, max_size=5).map(tuple),
+    active=st.lists(ids, max_size=5).map(tuple),
+    lost=st.lists(ids, max_size=5).map(tuple),
+    formation_error_m=metres,
+    min_separation_m=metres,
+    lowest_separation_m=metres,
+    allocation=st.dictionaries(ids, st.integers(0, 1000), max_size=5),
+    message=texts,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(statuses)
+def test_mission_status_round_trips_through_the_wire(status):
+    wire = SwarmStatus.from_status(status, sent_s=1.7e9)
+    assert wire.sent_s == 1.7e9 and wire.phase == status.phase.value
+    assert decode(encode(wire), SwarmStatus).to_status() == status
+
+
+def test_status_conversion_edges():
+    status = MissionStatus(
+        phase=Phase.GOALS,
+        formation_error_m=math.inf,
+        min_separation_m=math.nan,
+        goal=(1.0, 2.0, 3.0),
+        message="m" * 2000,
+    )
+    wire = SwarmStatus.from_status(status, sent_s=0.0)
+    assert wire.formation_error_m is None and wire.min_separation_m is None  # unknown
+    assert len(wire.detail) == 1024
+    # A status from an older publisher (no goals_total, vehicles_active, lowest_separation_m).
+    old = (
+        b'{"v": 1, "type": "swarm_status", "mission": "demo", "phase": "goals",'
+        b' "goal": [10.0, 0.0, 3.0], "goal_index": 1, "allocation": {"v1": 0, "v2": 1},'
+        b' "formation_error_m": 0.12, "min_separation_m": 1.4,'
+        b' "vehicles_connected": ["v1", "v2"], "vehicles_lost": [], "detail": "",'
+        b' "sent_s": 1765630000.5}'
+    )
+    assert decode(old, SwarmStatus).to_status() == MissionStatus(
+        mission="demo",
+        phase=Phase.GOALS,
+        goal=(10.0, 0.0, 3.0),
+        goal_index=1,
+        allocation={"v1": 0, "v2": 1},
+        formation_error_m=0.12,
+        min_separation_m=1.4,
+        connected=("v1", "v2"),
+    )
+    # A phase this reader does not know is a typed error, not a crash.
+    with pytest.raises(PayloadError) as info:
+        SwarmStatus(phase="warp", sent_s=0.0).to_status()
+    assert info.value.kind is PayloadErrorKind.INVALID
+
+
+def test_link_events_map_one_to_one():
+    for event in LinkEvent:
+        assert EventKind.of_link(event).value == event.value
+
+
+def test_mission_events_map_to_the_operators_events():
+    expected = {
+        MissionEvent.VEHICLE_LOST: EventKind.VEHICLE_LOST,
+        MissionEvent.VEHICLE_BACK: EventKind.VEHICLE_BACK,
+        MissionEvent.GOAL: None,
+        MissionEvent.GOAL_REACHED: None,
+        MissionEvent.LAND_REQUESTED: None,
+        MissionEvent.COMMAND_FAILED: EventKind.FAILSAFE,
+        MissionEvent.MISSION_ABORTED: EventKind.FAILSAFE,
+        MissionEvent.LAND_TIMEOUT: EventKind.FAILSAFE,
+        MissionEvent.INTERRUPTED: EventKind.FAILSAFE,
+    }
+    assert set(expected) == set(MissionEvent)  # a new mission event is mapped deliberately
+    for event, kind in expected.items():
+        assert EventKind.of_mission(event) is kind, event
+        assert (kind is EventKind.FAILSAFE) == event.is_failsafe

@@ -24,7 +24,7 @@ from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
 from gcs.bus.planner_side import PlannerBus
 from gcs.bus.remote import BusFleet
-from gcs.bus.schema import Setpoint, SwarmStatus, encode
+from gcs.bus.schema import Setpoint, encode
 from gcs.bus.session import (
     QOS_COMMAND,
     BusConfigError,
@@ -33,9 +33,11 @@ from gcs.bus.session import (
     listen_locators,
     open_session,
 )
+from gcs.mission.status import MissionStatus, Phase
 from links.base import CommandError
 from links.memory import MemoryLink
-from tests.support.bus import ADMIN, run, wait_until
+from tests.support.aio import run
+from tests.support.bus import ADMIN, wait_until
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -96,9 +98,9 @@ async def _only_the_planner_commands(client: ClientFactory) -> None:
             await wait_until(applied)  # the planner's set points are allowed
             await h.arm()  # and so are its commands
             assert v1.commands == [("arm", None)]
-            planner.status.publish(SwarmStatus(phase="hold", sent_s=1.0))
+            planner.publish_status(MissionStatus(mission="secure", phase=Phase.GOALS))
             got = await query_status(SessionOptions(), KEYS, session=operator_s)
-            assert got.phase == "hold"  # the operator may read the status
+            assert got.to_status().phase is Phase.GOALS  # the operator may read the status
 
             # The operator's set point is dropped at the router; its goal (a marker on the same
             # ingress, same priority) goes through, to the planner and to the link.

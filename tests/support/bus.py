@@ -1,4 +1,4 @@
-"""Helpers shared by the bus tests: real zenoh sessions on 127.0.0.1, waiting on conditions.
+"""Helpers shared by the bus tests: real zenoh sessions on 127.0.0.1, and a fast-polling wait.
 
 Every session has multicast scouting off and explicit endpoints. A listening session binds
 ``tcp/127.0.0.1:0`` and its real port is read back from its admin space.
@@ -12,9 +12,9 @@ from collections.abc import Callable, Iterator
 import zenoh
 
 from gcs.bus.session import SessionOptions, listen_locators, open_session
-from tests.support.aio import run, until
+from tests.support.aio import until
 
-__all__ = ["ADMIN", "connecting_session", "listening_session", "run", "session_pair", "wait_until"]
+__all__ = ["ADMIN", "connecting_session", "listening_session", "session_pair", "wait_until"]
 
 ADMIN = (("adminspace/enabled", "true"),)
 
@@ -45,6 +45,7 @@ def listening_session(
 def connecting_session(
     endpoint: str, mode: str | None = None, overrides: tuple[tuple[str, str], ...] = ()
 ) -> zenoh.Session:
+    """A session connected to ``endpoint`` (no listening socket of its own)."""
     return open_session(SessionOptions(connect=(endpoint,), mode=mode, overrides=overrides))
 
 
