@@ -3,8 +3,9 @@
 Pure and seeded: :class:`FaultInjector` turns the true positions of N vehicles at one sample time
 into the deliveries a link would make (each later than its stamp), drawing from the
 ``numpy.random.Generator`` it was given; :class:`DeliveryQueue` releases deliveries whose time has
-come. Nothing reads a clock. ``gcs simulate`` and the simulated vehicles use these to make their
-telemetry look like a real link's; the estimator's tests use them to make it hard.
+come. Nothing reads a clock. The settings, :class:`gcs.mission.TelemetryFaults`, are the
+mission's ``telemetry_faults:`` section. ``gcs simulate`` and the simulated vehicles use these to
+make their telemetry look like a real link's; the estimator's tests use them to make it hard.
 
 Every call draws the same random numbers in the same order whatever the settings, so two runs
 with the same seed and different fault settings see the same noise (common random numbers: a
@@ -14,58 +15,15 @@ comparison between settings is not blurred by a different draw).
 from __future__ import annotations
 
 import heapq
-import math
 from collections.abc import Iterable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.mission import TelemetryFaults
 from links.base import VehicleTelemetry
 
-__all__ = ["Delivery", "DeliveryQueue", "FaultInjector", "TelemetryFaults"]
-
-
-@dataclass(frozen=True)
-class TelemetryFaults:
-    """Link faults; all zero (the default) is a clean, instant link.
-
-    Attributes:
-        position_sigma_m: Gaussian position noise, per axis, m.
-        velocity_sigma_mps: Gaussian noise on reported velocity, per axis, m/s.
-        dropout_probability: chance that a sample is never delivered, 0..1.
-        latency_s: fixed delivery delay after the stamp, s.
-        latency_jitter_s: extra delay, uniform in [0, latency_jitter_s], s (reorders samples
-            when it exceeds the sample period).
-        outlier_probability: chance that a sample is displaced by ``outlier_magnitude_m``, 0..1.
-        outlier_magnitude_m: length of that displacement, in a uniformly random direction, m.
-        duplicate_probability: chance that a delivered sample is delivered a second time (same
-            stamp and values, its own latency draw), 0..1.
-    """
-
-    position_sigma_m: float = 0.0
-    velocity_sigma_mps: float = 0.0
-    dropout_probability: float = 0.0
-    latency_s: float = 0.0
-    latency_jitter_s: float = 0.0
-    outlier_probability: float = 0.0
-    outlier_magnitude_m: float = 0.0
-    duplicate_probability: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                math.isfinite(value) and value >= 0
-            ):
-                raise ValueError(f"telemetry_faults.{f.name}: expected a finite number >= 0, "
-                                 f"got {value!r}")
-            if f.name.endswith("_probability") and value > 1:
-                raise ValueError(f"telemetry_faults.{f.name}: expected a probability in [0, 1], "
-                                 f"got {value!r}")
-
-    @property
-    def clean(self) -> bool:
-        return all(getattr(self, f.name) == 0 for f in fields(self))
+__all__ = ["Delivery", "DeliveryQueue", "FaultInjector"]
 
 
 @dataclass(frozen=True)

@@ -23,11 +23,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.app.simhost import SimHost
+from gcs.app.simhost import link_options as options_for
+from gcs.bus.keys import KeySpace
+from gcs.bus.link_bridge import LinkBridge
+from gcs.bus.planner_side import PlannerBus
+from gcs.bus.schema import Goal
+from gcs.bus.session import SessionOptions, open_session_async
+from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header
-from gcs.flight.supervisor import Status, Supervisor
-from gcs.mission.model import Mission, VehicleSpec
+from gcs.flight.supervisor import Supervisor
+from gcs.mission import Mission, VehicleSpec
+from gcs.mission.status import MissionEvent, MissionStatus
 from links.base import Link, VehicleHandle
 from links.clock import LoopClock
+from links.mavlink.tlog import TlogWriter
 from links.registry import LinkTarget, default_registry
 
 __all__ = ["LinkConfigError", "ServiceOptions", "open_links", "run_service"]
@@ -45,14 +55,14 @@ class ServiceOptions:
     summary_path: Path | None = None
     log_path: Path | None = None
     tlog_path: Path | None = None
-    bus: Any = None  # gcs.bus.session.SessionOptions, or None for the embedded default
+    bus: SessionOptions | None = None  # None: the embedded default
     prefix: str | None = None  # bus key prefix (default swarm/<mission name>)
     planner_only: bool = False  # links run elsewhere (gcs link); plan over the bus only
     link_options: dict[str, Any] = field(default_factory=dict)
-    on_status: Callable[[Status], None] | None = None
-    on_event: Callable[[str, str | None, str], None] | None = None
+    on_status: Callable[[MissionStatus], None] | None = None
+    on_event: Callable[[MissionEvent, str | None, str], None] | None = None
     on_supervisor: Callable[[Supervisor], None] | None = None  # tests: reach the supervisor
-    on_simhost: Callable[[Any], None] | None = None  # tests: reach the simulated vehicles
+    on_simhost: Callable[[SimHost], None] | None = None  # tests: reach the simulated vehicles
 
 
 def is_simulated(spec: VehicleSpec, force_sim: bool) -> bool:
@@ -64,18 +74,15 @@ async def open_links(
     mission: Mission,
     *,
     force_sim: bool = False,
-    tlog: Any = None,
+    tlog: TlogWriter | None = None,
     link_options: dict[str, Any] | None = None,
-    on_simhost: Callable[[Any], None] | None = None,
+    on_simhost: Callable[[SimHost], None] | None = None,
 ) -> AsyncIterator[tuple[dict[str, VehicleHandle], list[Link]]]:
     """Start the mission's simulated vehicles (if any), open and start one link per URI, and
     yield ``(handles by vehicle id, links)``; everything is closed on exit.
 
     ``link_options``: per protocol overrides, ``{"mavlink": {...}, "crazyflie": {...}}``.
     """
-    from gcs.app.simhost import SimHost
-    from gcs.app.simhost import link_options as options_for
-
     vehicles = mission.vehicle_list()
     registry = default_registry()
     async with contextlib.AsyncExitStack() as stack:
@@ -109,61 +116,22 @@ async def open_links(
         yield {v.id: handles[v.id] for v in vehicles}, links
 
 
-_BUS_EVENTS = {"vehicle_lost": "VEHICLE_LOST", "vehicle_back": "VEHICLE_BACK",
-               "mission_aborted": "FAILSAFE", "land_timeout": "FAILSAFE",
-               "command_failed": "FAILSAFE", "interrupted": "FAILSAFE"}
-
-
-def swarm_status(mission: Mission, st: Status) -> Any:
-    """The supervisor's status as the bus's :class:`~gcs.bus.schema.SwarmStatus`."""
-    import math
-    import time
-
-    from gcs.bus.schema import SwarmStatus
-
-    def metres(x: float | None) -> float | None:
-        return x if x is not None and math.isfinite(x) else None
-
-    return SwarmStatus(
-        mission=mission.name, phase=st.phase.value,
-        goal=None if st.goal is None else tuple(st.goal),
-        goal_index=st.goal_index, allocation=dict(st.allocation),
-        formation_error_m=metres(st.formation_error), min_separation_m=metres(st.min_separation),
-        vehicles_connected=tuple(st.connected), vehicles_lost=tuple(st.lost),
-        detail=st.message[:1024], sent_s=time.time(),
-    )
-
-
 async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, Any]:
     """Fly ``mission`` and return its summary (also written to ``options.summary_path``)."""
-    from gcs.bus.keys import KeySpace
-    from gcs.bus.link_bridge import LinkBridge
-    from gcs.bus.planner_side import PlannerBus
-    from gcs.bus.schema import EventKind
-    from gcs.bus.session import SessionOptions, open_session_async
-
     tlog = None
     if options.tlog_path is not None:
-        from links.mavlink.tlog import TlogWriter
-
         options.tlog_path.parent.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(options.tlog_path)
     writer = StepLogWriter(options.log_path, mission_header(mission)) if options.log_path else None
     keys = KeySpace(options.prefix) if options.prefix else KeySpace.for_mission(mission.name)
     ids = [v.id for v in mission.vehicle_list()]
-    holder: dict[str, Supervisor] = {}
+    requests = OperatorRequests(mission.arena)
 
-    def on_goal(goal: Any) -> None:
-        sup = holder.get("sup")
-        if sup is not None:
-            try:
-                sup.request_goal(goal.position)
-            except ValueError as exc:
-                log.warning("goal from %s refused: %s", goal.source or "the bus", exc)
-
-    def on_land(req: Any) -> None:
-        if (sup := holder.get("sup")) is not None:
-            sup.request_land()
+    def on_goal(goal: Goal) -> None:
+        try:
+            requests.request_goal(goal.position)
+        except ValueError as exc:
+            log.warning("goal from %s refused: %s", goal.source or "the bus", exc)
 
     try:
         async with contextlib.AsyncExitStack() as stack:
@@ -177,27 +145,24 @@ async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, An
                 bridge = LinkBridge(session, links, keys, name="embedded")
                 await bridge.start()
                 stack.push_async_callback(bridge.close)
-            bus = PlannerBus(session, keys, ids, on_goal=on_goal, on_land=on_land,
-                             status_provider=lambda: swarm_status(mission, holder["sup"].status),
+            bus = PlannerBus(session, keys, ids, on_goal=on_goal,
+                             on_land=lambda _req: requests.request_land(),
                              loss_timeout_s=mission.timeouts.vehicle_lost_s)
             await bus.start()
             stack.push_async_callback(bus.close)
 
-            def on_status(st: Status) -> None:
-                bus.status.publish(swarm_status(mission, st))
+            def on_status(st: MissionStatus) -> None:
+                bus.publish_status(st)
                 if options.on_status:
                     options.on_status(st)
 
-            def on_event(event: str, vehicle_id: str | None, detail: str) -> None:
-                kind = _BUS_EVENTS.get(event)
-                if kind is not None:
-                    bus.events.publish(EventKind[kind], vehicle_id, f"{event}: {detail}")
+            def on_event(event: MissionEvent, vehicle_id: str | None, detail: str) -> None:
+                bus.publish_event(event, vehicle_id, detail)
                 if options.on_event:
                     options.on_event(event, vehicle_id, detail)
 
             sup = Supervisor(mission, bus.fleet.vehicles(), LoopClock(), log_writer=writer,
-                             on_status=on_status, on_event=on_event)
-            holder["sup"] = sup
+                             on_status=on_status, on_event=on_event, requests=requests)
             if options.on_supervisor:
                 options.on_supervisor(sup)
             summary = await sup.run()

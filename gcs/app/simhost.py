@@ -21,23 +21,26 @@ import contextlib
 from collections.abc import Sequence
 from typing import Any
 
-from gcs.mission.model import Mission, VehicleSpec
+from gcs.mission import Mission, VehicleSpec
 from links.base import Link
-from links.registry import LinkTarget, default_registry, scheme_of
+from links.mavlink.tlog import TlogWriter
+from links.registry import LinkTarget, default_registry, protocol_of
+from sim.crazyflie.swarm import CrazyflieSwarm
+from sim.mavlink.swarm import SimSwarm
 
 __all__ = ["SimHost", "link_options", "sim_kind"]
 
-_CRAZYFLIE_SCHEMES = ("radio", "udp")
+CRAZYFLIE = "links.crazyflie"  # the protocol package of a URI, as the link registry names it
 
 
 def link_options(uri: str, mission: Mission, overrides: dict[str, Any] | None = None,
-                 tlog: Any = None) -> dict[str, Any]:
+                 tlog: TlogWriter | None = None) -> dict[str, Any]:
     """Options for the link of ``uri``, in that protocol's own names, from the mission."""
     over = dict(overrides or {})
-    if scheme_of(uri) in _CRAZYFLIE_SCHEMES:
+    if protocol_of(uri) == CRAZYFLIE:
         return {"loss_timeout_s": mission.timeouts.vehicle_lost_s,
                 **over.get("crazyflie", {})}
-    opts = {"link_loss_timeout_s": mission.timeouts.vehicle_lost_s,
+    opts = {"loss_timeout_s": mission.timeouts.vehicle_lost_s,
             "control_rate_hz": max(mission.control.rate_hz, 5.0), **over.get("mavlink", {})}
     if tlog is not None:
         opts["tlog"] = tlog
@@ -53,7 +56,7 @@ def sim_kind(spec: VehicleSpec) -> str:
             raise ValueError(f"vehicle {spec.id}: unknown simulated vehicle {spec.link!r} "
                              "(expected sim://, sim://px4 or sim://crazyflie)")
         return kind
-    return "crazyflie" if scheme_of(uri) in _CRAZYFLIE_SCHEMES else "px4"
+    return "crazyflie" if protocol_of(uri) == CRAZYFLIE else "px4"
 
 
 class SimHost:
@@ -64,7 +67,8 @@ class SimHost:
     the simulators (for tests: ``silence``, true positions).
     """
 
-    def __init__(self, mission: Mission, vehicles: Sequence[VehicleSpec], *, tlog: Any = None,
+    def __init__(self, mission: Mission, vehicles: Sequence[VehicleSpec], *,
+                 tlog: TlogWriter | None = None,
                  link_options: dict[str, Any] | None = None):
         self.mission = mission
         self.vehicles = list(vehicles)
@@ -73,8 +77,8 @@ class SimHost:
         self.uris: dict[str, tuple[str, int | None]] = {}
         self.links: list[Link] = []
         self.link_uris: set[str] = set()
-        self.px4: Any = None
-        self.crazyflies: Any = None
+        self.px4: SimSwarm | None = None
+        self.crazyflies: CrazyflieSwarm | None = None
         self.px4_ids: list[str] = []
         self.crazyflie_ids: list[str] = []
         self._stack = contextlib.AsyncExitStack()
@@ -98,8 +102,6 @@ class SimHost:
         cfs = [v for v in self.vehicles if sim_kind(v) == "crazyflie"]
         registry = default_registry()
         if px4:
-            from sim.mavlink.swarm import SimSwarm
-
             sysids = [v.system_id or (k + 1) for k, v in enumerate(px4)]
             ports = []
             for v, sysid in zip(px4, sysids, strict=True):
@@ -120,8 +122,6 @@ class SimHost:
             self._stack.push_async_callback(self.px4.close)
             self.px4_ids = [v.id for v in px4]
         if cfs:
-            from sim.crazyflie.swarm import CrazyflieSwarm
-
             self.crazyflies = CrazyflieSwarm([starts[index[v.id]] for v in cfs], base_port=0)
             await self.crazyflies.start()
             self._stack.push_async_callback(self.crazyflies.close)

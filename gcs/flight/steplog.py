@@ -27,7 +27,7 @@ __all__ = ["FlightLog", "LogError", "StepLogWriter", "mission_header", "read_log
 
 
 def mission_header(mission: Any) -> dict[str, Any]:
-    """The header of a log of ``mission`` (a :class:`~gcs.mission.model.Mission`): what
+    """The header of a log of ``mission`` (a :class:`~gcs.mission.Mission`): what
     ``gcs report`` needs to draw it without the mission file."""
     room = mission.arena
     return {

@@ -1,16 +1,17 @@
 """The mission supervisor: preflight, arm, take-off, goals, landing, vehicle loss, failsafes.
 
 It flies :class:`links.base.VehicleHandle` objects and nothing else, so the same code drives
-vehicles reached directly through a link or across the zenoh bus. Every control step
-(Algorithm 1 at the mission's rate): newest telemetry -> estimator -> planner -> one velocity set
-point per vehicle. Time comes from an injected :class:`~links.clock.Clock`.
+vehicles reached directly through a link, across the zenoh bus, or simulated in fast time
+(``gcs simulate``). Time comes from an injected :class:`links.clock.Clock`; every phase runs as
+control steps at the mission's rate, each one the same :class:`~gcs.flight.step.ControlStep`
+(telemetry -> estimate -> plan -> observe -> log).
 
-Vehicle loss (issue 3 item 5): a vehicle that is not ``connected()`` (silent for the link's
-timeout) or whose estimator track ended leaves the formation at once, and the planner reallocates
-the others to an N-1 formation on the same step. Its failsafe makes it hold and land where it
-is, so until it is heard again the spot where it was last seen is an obstacle to the others (a
-small sphere). If it is heard again it is told to hold and land, or rejoins when the mission
-says ``timeouts.rejoin: true``.
+Vehicle loss: a vehicle that is not ``connected()`` (silent for the link's timeout) or whose
+estimator track ended leaves the formation at once, and the planner reallocates the others to an
+N-1 formation on the same step. Its failsafe makes it hold and land where it is, so until it is
+heard again the spot where it was last seen is an obstacle to the others (a small sphere). If it
+is heard again it is told to hold and land, or rejoins when the mission says
+``timeouts.rejoin: true``.
 
 On cancellation (Ctrl-C) and on any failure after take-off, everyone still flying is told to land.
 """
@@ -19,24 +20,30 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import enum
+import dataclasses
 import logging
 from collections.abc import Awaitable, Callable, Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from gcs.estimation.swarm import SwarmEstimator
-from gcs.flight.steplog import StepLogWriter
+from gcs.estimation import SwarmEstimator
+from gcs.flight.requests import OperatorRequests
+from gcs.flight.sensing import BeliefObserver, Estimator, HandleFeed, Observer, TelemetryFeed
+from gcs.flight.step import Belief, ControlStep
 from gcs.flight.tracker import MissionTracker
 from gcs.formation.obstacles import Sphere
-from gcs.formation.planner import Planner
-from gcs.mission.model import Mission
+from gcs.formation.planner import Planner, PlannerConfig, PlanStep
+from gcs.mission.status import MissionEvent, MissionStatus, Phase
 from links.base import CommandError, LandedState, VehicleHandle, VehicleTelemetry
-from links.clock import Clock
 
-__all__ = ["MissionAborted", "Phase", "Status", "Supervisor"]
+if TYPE_CHECKING:
+    from gcs.flight.steplog import StepLogWriter
+    from gcs.mission import Mission
+    from links.clock import Clock
+
+__all__ = ["FlightRules", "MissionAborted", "Phase", "Supervisor"]
 
 log = logging.getLogger(__name__)
 
@@ -44,51 +51,30 @@ LOST_RADIUS_M = 0.15  # a lost vehicle, as an obstacle: about a Crazyflie's size
 LOST_INFLUENCE_M = 0.6  # its d_0
 
 
-class Phase(str, enum.Enum):
-    CONNECT = "connect"
-    ARM = "arm"
-    TAKEOFF = "takeoff"
-    GOALS = "goals"
-    LAND = "land"
-    DONE = "done"
-    FAILED = "failed"
-
-
 class MissionAborted(Exception):
     """The mission cannot go on; the message says why (names the vehicles concerned)."""
 
 
-@dataclass
-class Status:
-    """What the live display, the bus status publisher and the status query show."""
+@dataclass(frozen=True)
+class FlightRules:
+    """How the phase logic decides, where the entry points differ.
 
-    phase: Phase = Phase.CONNECT
-    goal_index: int = 0
-    goals_total: int = 0
-    goal: list[float] | None = None
-    connected: list[str] = field(default_factory=list)
-    active: list[str] = field(default_factory=list)
-    lost: list[str] = field(default_factory=list)
-    formation_error: float | None = None
-    min_separation: float | None = None  # now, m
-    lowest_separation: float | None = None  # over the run so far, m
-    allocation: dict[str, int] = field(default_factory=dict)
-    message: str = ""
+    Attributes:
+        takeoff_tolerance_m: take-off is over when every vehicle is within this of the
+            formation altitude, m.
+        offloop_allocation: above ``control.offloop_allocation_above`` vehicles, solve Eq. (3)
+            in a worker thread (live); fast time keeps it in the loop, which is deterministic.
+        status_period_s: publish the status at most this often, s of the supervisor's clock
+            (0: every step).
+    """
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "phase": self.phase.value, "goal_index": self.goal_index,
-            "goals_total": self.goals_total, "goal": self.goal,
-            "connected": list(self.connected),
-            "active": list(self.active), "lost": list(self.lost),
-            "formation_error": self.formation_error, "min_separation": self.min_separation,
-            "lowest_separation": self.lowest_separation,
-            "allocation": dict(self.allocation), "message": self.message,
-        }
+    takeoff_tolerance_m: float = 0.15
+    offloop_allocation: bool = True
+    status_period_s: float = 0.0
 
 
-StatusListener = Callable[[Status], None]
-EventListener = Callable[[str, str | None, str], None]  # (event, vehicle id or None, detail)
+StatusListener = Callable[[MissionStatus], None]
+EventListener = Callable[[MissionEvent, "str | None", str], None]  # (event, vehicle, detail)
 
 
 class Supervisor:
@@ -101,76 +87,95 @@ class Supervisor:
         log_writer: StepLogWriter | None = None,
         on_status: StatusListener | None = None,
         on_event: EventListener | None = None,
+        estimator: Estimator | None = None,
+        feed: TelemetryFeed | None = None,
+        observer: Observer | None = None,
+        planner_config: PlannerConfig | None = None,
+        rules: FlightRules | None = None,
+        requests: OperatorRequests | None = None,
     ):
         self.mission = mission
         self.handles = dict(handles)
         self.clock = clock
-        self.planner = Planner(mission.planner_config())
-        self.estimator = SwarmEstimator(mission.estimator_settings())
+        self.rules = rules or FlightRules()
+        config = planner_config or mission.planner_config()
         self.tracker = MissionTracker(goals=list(mission.flight_goals()),
                                       tolerance=mission.goals.tolerance,
                                       vehicles=len(self.handles))
-        self.status = Status(goals_total=self.tracker.goals_total)
+        self.control = ControlStep(
+            Planner(config),
+            estimator or SwarmEstimator(mission.estimator_settings()),
+            feed or HandleFeed(self.handles),
+            observer or BeliefObserver(config.obstacles, config.room),
+            self.tracker,
+            log_writer=log_writer,
+            offloop_above=(mission.control.offloop_allocation_above
+                           if self.rules.offloop_allocation else None),
+        )
+        self.status = MissionStatus(mission=mission.name, goals_total=self.tracker.goals_total)
         self._log = log_writer
         self._on_status = on_status
         self._on_event = on_event
         self.active: list[str] = list(self.handles)
         self.lost: set[str] = set()
-        self._landing_requested = asyncio.Event()
-        self._pending_goal: np.ndarray | None = None
         self._airborne: set[str] = set()
-        self._seen: dict[str, tuple[float, float]] = {}  # last ingested (stamp, arrival)
+        self.requests = requests or OperatorRequests(mission.arena)
         self._t0: float | None = None
+        self._last_status: float | None = None
         self._tasks: set[asyncio.Future[None]] = set()
-        self._alloc_job: asyncio.Future[Any] | None = None
+
+    @property
+    def planner(self) -> Planner:
+        return self.control.planner
+
+    @property
+    def estimator(self) -> Estimator:
+        return self.control.estimator
 
     # ----- inputs from outside (bus, CLI) ---------------------------------------------------
     def request_goal(self, goal: np.ndarray) -> None:
         """A live goal (the paper's sudden target change): flown from the next control step."""
-        g = np.asarray(goal, dtype=float).reshape(3)
-        if not np.all(np.isfinite(g)):
-            raise ValueError(f"goal must be three finite numbers, got {goal!r}")
-        if not self.mission.arena.contains(g):
-            raise ValueError(f"goal {g.tolist()} is outside the arena")
-        self._pending_goal = g
+        self.requests.request_goal(goal)
 
     def request_land(self) -> None:
-        self._landing_requested.set()
+        self.requests.request_land()
 
     # ----- helpers -----------------------------------------------------------------------------
+    @property
+    def period(self) -> float:
+        return 1.0 / self.mission.control.rate_hz
+
     def _t(self) -> float:
+        """Run time, s: the clock since the first thing this supervisor did."""
         now = self.clock.now()
         if self._t0 is None:
             self._t0 = now
         return now - self._t0
 
-    def _event(self, event: str, detail: str, vehicle_id: str | None = None) -> None:
+    def _event(self, event: MissionEvent, detail: str, vehicle_id: str | None = None) -> None:
         text = f"{vehicle_id}: {detail}" if vehicle_id else detail
-        log.info("%s: %s", event, text)
+        log.info("%s: %s", event.value, text)
         if self._log:
-            self._log.event(self._t(), event, text)
+            self._log.event(self._t(), event.value, text)
         if self._on_event:
             self._on_event(event, vehicle_id, detail)
 
-    def _publish(self, **changes: Any) -> None:
-        for k, v in changes.items():
-            setattr(self.status, k, v)
-        self.status.connected = [v for v, h in self.handles.items() if h.connected()]
-        self.status.active = list(self.active)
-        self.status.lost = sorted(self.lost)
+    def _publish(self, force: bool = True, **changes: Any) -> None:
+        now = self.clock.now()
+        due = (self._last_status is None or force
+               or now - self._last_status >= self.rules.status_period_s)
+        if not due:  # every caller passes all it knows, so the next one is complete
+            return
+        self.status = dataclasses.replace(
+            self.status, **changes,
+            connected=tuple(v for v, h in self.handles.items() if h.connected()),
+            active=tuple(self.active), lost=tuple(sorted(self.lost)))
+        self._last_status = now
         if self._on_status:
             self._on_status(self.status)
 
     def _telemetry(self, vid: str) -> VehicleTelemetry | None:
         return self.handles[vid].telemetry()
-
-    def _ingest(self) -> None:
-        for vid, h in self.handles.items():
-            tel = h.telemetry()
-            if tel is not None and tel.position is not None and self._seen.get(vid) != (
-                    tel.stamp_s, tel.received_s):
-                self._seen[vid] = (tel.stamp_s, tel.received_s)
-                self.estimator.ingest(tel)
 
     async def _all(self, what: str, ids: list[str],
                    call: Callable[[VehicleHandle], Awaitable[None]]) -> dict[str, Exception]:
@@ -183,11 +188,12 @@ class Supervisor:
                 if not isinstance(r, Exception):
                     raise r
                 failures[vid] = r
-                self._event("command_failed", f"{what}: {r}", vid)
+                self._event(MissionEvent.COMMAND_FAILED, f"{what}: {r}", vid)
         return failures
 
     async def _wait(self, phase: str, timeout_s: float, ids: list[str],
                     ok: Callable[[str], bool]) -> None:
+        """Wait, one control period at a time, until ``ok`` holds for every vehicle of ``ids``."""
         deadline = self.clock.now() + timeout_s
         while True:
             missing = [v for v in ids if not ok(v)]
@@ -196,8 +202,27 @@ class Supervisor:
             if self.clock.now() > deadline:
                 raise MissionAborted(f"{phase}: timed out after {timeout_s:g} s waiting for "
                                      f"{', '.join(missing)}")
-            self._publish()
-            await self.clock.sleep_until(self.clock.now() + 0.05)
+            self._publish(force=False)
+            await self.clock.sleep_until(self.clock.now() + self.period)
+
+    async def _ticks(self) -> Any:
+        """Control-step instants at the mission's rate, from now; after a stall the missed
+        steps are skipped rather than run in a burst."""
+        next_tick = self.clock.now()
+        while True:
+            await self.clock.sleep_until(next_tick)
+            now = self.clock.now()
+            next_tick += self.period
+            if now > next_tick:
+                next_tick = now + self.period
+            yield now
+
+    def _sense(self, now: float) -> Belief:
+        """Losses first (the planner must not see a lost vehicle), then the estimate."""
+        self._check_losses(now)
+        if not self.active:
+            raise MissionAborted("every vehicle was lost")
+        return self.control.sense(now, self.active)
 
     # ----- phases --------------------------------------------------------------------------------
     async def connect(self) -> None:
@@ -225,19 +250,31 @@ class Supervisor:
         if failed:
             raise MissionAborted("takeoff refused by " + "; ".join(
                 f"{v} ({e})" for v, e in failed.items()))
-        floor = float(self.mission.arena.lo[2])
-
-        def at_altitude(v: str) -> bool:
-            tel = self._telemetry(v)
-            return tel is not None and tel.position is not None and (
-                tel.position[2] >= floor + alt - 0.15)
-
-        await self._wait("takeoff", self.mission.timeouts.takeoff_s, self.active, at_altitude)
+        await self._climb(float(self.mission.arena.lo[2]) + alt)
         failed = await self._all("velocity control", self.active,
                                  lambda h: h.start_velocity_control())
         if failed:
             raise MissionAborted("velocity control refused by " + "; ".join(
                 f"{v} ({e})" for v, e in failed.items()))
+
+    async def _climb(self, altitude: float) -> None:
+        """Control steps while the autopilots climb, until every vehicle is at ``altitude``
+        (m, world z). The step that finds them there belongs to the next phase."""
+        deadline = self.clock.now() + self.mission.timeouts.takeoff_s
+        tol = self.rules.takeoff_tolerance_m
+        async for now in self._ticks():
+            belief = self._sense(now)
+            z = self.control.decision_positions(belief)[:, 2]
+            if np.all(np.abs(z - altitude) < tol):  # NaN (not known yet) is not there
+                return
+            if now > deadline:
+                low = [v for v, zi in zip(belief.ids, z, strict=True)
+                       if not abs(zi - altitude) < tol]
+                raise MissionAborted(f"takeoff: timed out after "
+                                     f"{self.mission.timeouts.takeoff_s:g} s waiting for "
+                                     f"{', '.join(low)}")
+            self.control.observe(self._t(), Phase.TAKEOFF.value, None, belief, None, None)
+            self._publish(force=False)
 
     def _check_losses(self, now: float) -> None:
         ended = set(self.estimator.ended(now))
@@ -246,7 +283,7 @@ class Supervisor:
                 self.active.remove(vid)
                 self.lost.add(vid)
                 self.tracker.vehicles_lost.append(vid)
-                self._event("vehicle_lost", "left the formation", vid)
+                self._event(MissionEvent.VEHICLE_LOST, "left the formation", vid)
         for vid in sorted(self.lost):
             h = self.handles[vid]
             tel = h.telemetry()
@@ -255,29 +292,11 @@ class Supervisor:
                 self.estimator.forget(vid)  # its old track ended; the next sample starts anew
                 if self.mission.timeouts.rejoin:
                     self.active.append(vid)
-                    self._event("vehicle_back", "rejoins the formation", vid)
+                    self._event(MissionEvent.VEHICLE_BACK, "rejoins the formation", vid)
                     self._background(self._guard(h.start_velocity_control(), vid))
                 else:
-                    self._event("vehicle_back", "told to hold and land", vid)
+                    self._event(MissionEvent.VEHICLE_BACK, "told to hold and land", vid)
                     self._background(self._hold_and_land(h))
-
-    def _plan(self, q: np.ndarray, goal: np.ndarray, ids: list[str]) -> Any:
-        """One planner step; for large swarms the allocation is solved in a worker thread
-        (scipy's assignment releases the GIL) and adopted when it lands."""
-        obstacles = self._lost_obstacles()
-        if len(ids) <= self.mission.control.offloop_allocation_above:
-            return self.planner.step(q, goal, ids, obstacles)
-        job = self._alloc_job
-        if job is not None and job.done():
-            self._alloc_job = None
-            try:
-                self.planner.adopt(*job.result())
-            except Exception as exc:  # a solver failure must not stop the flight
-                log.warning("allocation failed: %s", exc)
-        if self._alloc_job is None:
-            self._alloc_job = asyncio.get_running_loop().run_in_executor(
-                None, self.planner.allocate, q.copy(), np.array(goal, dtype=float), tuple(ids))
-        return self.planner.step(q, goal, ids, obstacles, allocate=False)
 
     def _lost_obstacles(self) -> tuple[Sphere, ...]:
         """Where each lost vehicle was last seen, as a sphere the others keep away from."""
@@ -298,7 +317,7 @@ class Supervisor:
         try:
             await coro
         except CommandError as exc:
-            self._event("command_failed", str(exc), vid)
+            self._event(MissionEvent.COMMAND_FAILED, str(exc), vid)
 
     async def _hold_and_land(self, h: VehicleHandle) -> None:
         with contextlib.suppress(CommandError):
@@ -307,57 +326,44 @@ class Supervisor:
             await h.land()
 
     async def fly_goals(self) -> None:
-        rate = self.mission.control.rate_hz
-        period = 1.0 / rate
         self._publish(phase=Phase.GOALS, message="flying")
         goal_started = self.clock.now()
-        next_tick = self.clock.now()
-        while not self.tracker.done:
-            if self._landing_requested.is_set():
-                self._event("land_requested", "landing before the last goal")
+        async for now in self._ticks():
+            if self.requests.land.is_set():
+                self._event(MissionEvent.LAND_REQUESTED, "landing before the last goal")
                 return
-            await self.clock.sleep_until(next_tick)
-            now = self.clock.now()
-            next_tick += period
-            if now > next_tick:  # a stall: skip missed ticks rather than bursting
-                next_tick = now + period
-            if self._pending_goal is not None:
-                self.tracker.add_goal_now(self._pending_goal)
-                self._event("goal", str(self._pending_goal.tolist()))
-                self._pending_goal = None
+            if (new_goal := self.requests.take_goal()) is not None:
+                self.tracker.add_goal_now(new_goal)
+                self._event(MissionEvent.GOAL, str(new_goal.tolist()))
                 goal_started = now
-            self._ingest()
-            self._check_losses(now)
-            if not self.active:
-                raise MissionAborted("every vehicle was lost")
-            pred = self.estimator.predict(self.active, now)
-            ids = [v for v, ok in zip(self.active, pred.valid, strict=True) if ok]
-            q = pred.positions[pred.valid]
-            if len(ids) == 0:
-                continue
+            if self.tracker.done:
+                return
+            belief = self._sense(now)
             goal = self.tracker.current_goal
-            plan = self._plan(q, goal, ids)
-            for vid, u in zip(ids, plan.velocity, strict=True):
+            assert goal is not None
+            commands, plan = self.control.plan(belief, goal, self._lost_obstacles())
+            for vid, u in zip(belief.ids, commands, strict=True):
                 self.handles[vid].set_velocity(u)
-            sep = self.tracker.observe(self._t(), ids, q, plan.obstacle_distance,
-                                       plan.wall_distance, plan.reallocated,
-                                       plan.formation_error)
-            if self._log:
-                self._log.step(self._t(), Phase.GOALS.value, self.tracker.goal_index, goal, ids,
-                               q, plan.velocity, plan.assign, plan.formation_error, sep,
-                               float(plan.obstacle_distance.min()))
-            if self.tracker.check_arrival(q):
-                self._event("goal_reached", f"{self.tracker.goals_reached}/"
-                                            f"{self.tracker.goals_total}")
+            obs = self.control.observe(self._t(), Phase.GOALS.value, goal, belief, commands, plan)
+            if self.tracker.check_arrival(self.control.decision_positions(belief)):
+                self._event(MissionEvent.GOAL_REACHED,
+                            f"{self.tracker.goals_reached}/{self.tracker.goals_total}")
                 goal_started = now
             elif now - goal_started > self.mission.goals.timeout_s:
                 raise MissionAborted(f"goal {self.tracker.goal_index + 1} not reached within "
                                      f"{self.mission.goals.timeout_s:g} s")
-            self._publish(goal_index=self.tracker.goal_index,
-                          goal=None if goal is None else [float(x) for x in goal],
-                          formation_error=plan.formation_error, min_separation=sep,
-                          lowest_separation=self.tracker.min_separation,
-                          allocation={v: int(a) for v, a in zip(ids, plan.assign, strict=True)})
+            self._publish_step(goal, belief, obs.separation_m, plan)
+
+    def _publish_step(self, goal: np.ndarray, belief: Belief, separation: float,
+                      plan: PlanStep | None) -> None:
+        self._publish(
+            force=False, goal_index=self.tracker.goal_index,
+            goal=tuple(float(x) for x in goal),
+            formation_error_m=None if plan is None else plan.formation_error,
+            min_separation_m=_finite(separation),
+            lowest_separation_m=_finite(self.tracker.min_separation),
+            allocation={} if plan is None else dict(zip(
+                belief.known_ids, (int(a) for a in plan.assign), strict=True)))
 
     async def land_all(self) -> None:
         ids = [v for v in self.handles if v in self._airborne and v not in self.lost]
@@ -378,9 +384,10 @@ class Supervisor:
                 tel.position[2] <= floor + 0.05)
 
         try:
-            await self._wait("land", self.mission.timeouts.land_s, ids, landed)
+            await self._descend(ids, landed)
         finally:
             self._airborne.difference_update(ids)
+
         # Autopilots disarm by themselves after landing (PX4 COM_DISARM_LAND); give them a
         # moment, then ask the ones still armed.
         def disarmed(v: str) -> bool:
@@ -393,6 +400,22 @@ class Supervisor:
         if armed:
             await self._all("disarm", armed, lambda h: h.disarm())
             await self._wait("disarm", 5.0, armed, disarmed)
+
+    async def _descend(self, ids: list[str], landed: Callable[[str], bool]) -> None:
+        """Control steps while the autopilots land ``ids``, until every one has landed."""
+        deadline = self.clock.now() + self.mission.timeouts.land_s
+        async for now in self._ticks():
+            # No loss checks while landing: autopilots may go quiet on the ground, and a lost
+            # vehicle's own failsafe lands it anyway.
+            belief = self.control.sense(now, self.active)
+            self.control.observe(self._t(), Phase.LAND.value, None, belief, None, None)
+            missing = [v for v in ids if not landed(v)]
+            if not missing:
+                return
+            if now > deadline:
+                raise MissionAborted(f"land: timed out after {self.mission.timeouts.land_s:g} s"
+                                     f" waiting for {', '.join(missing)}")
+            self._publish(force=False)
 
     async def run(self) -> dict[str, Any]:
         """Fly the whole mission; returns the summary. Lands everyone on failure and on
@@ -407,21 +430,24 @@ class Supervisor:
                           if self.tracker.completed else "landed before the last goal")
         except MissionAborted as exc:
             self.tracker.failure = str(exc)
-            self._event("mission_aborted", str(exc))
+            self._event(MissionEvent.MISSION_ABORTED, str(exc))
             self._publish(phase=Phase.FAILED, message=str(exc))
             await self._safe_land()
+            self._publish(phase=Phase.FAILED, message=str(exc))  # landing is over: still failed
         except asyncio.CancelledError:
             self.tracker.failure = "interrupted"
-            self._event("interrupted", "landing everyone")
+            self._event(MissionEvent.INTERRUPTED, "landing everyone")
             await asyncio.shield(self._safe_land())
             raise
+        finally:
+            self.control.cancel()
         return self.summary()
 
     async def _safe_land(self) -> None:
         try:
             await self.land_all()
         except MissionAborted as exc:
-            self._event("land_timeout", str(exc))
+            self._event(MissionEvent.LAND_TIMEOUT, str(exc))
 
     def summary(self) -> dict[str, Any]:
         landed = {}
@@ -432,3 +458,7 @@ class Supervisor:
                 "landed": None if tel is None else tel.landed.value,
             }
         return self.tracker.summary(vehicles_final=landed)
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and np.isfinite(x) else None

@@ -10,7 +10,7 @@ import pytest
 from gcs.app.fastsim import SimOptions, simulate
 from gcs.cli.main import main
 from gcs.flight.steplog import read_log
-from gcs.mission.model import load_mission, parse_mission
+from gcs.mission import load_mission, parse_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 ARROW = ROOT / "missions" / "arrow.yaml"
@@ -160,7 +160,7 @@ def test_report_on_a_bad_log(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 
 def test_arrow_with_telemetry_faults_and_the_filter_stays_safe() -> None:
-    """Issue 5: 1 cm noise, 10 % dropouts, 0.5 m outliers, 60 ms latency; the filter on."""
+    """1 cm noise, 10 % dropouts, 0.5 m outliers, 60 ms latency; the filter on."""
     on = simulate(load_mission(ROOT / "missions" / "arrow_faults.yaml")).summary
     assert on["completed"]
     assert on["min_separation_m"] >= 0.2 and on["min_obstacle_distance_m"] >= 0.2
@@ -168,3 +168,18 @@ def test_arrow_with_telemetry_faults_and_the_filter_stays_safe() -> None:
     # Without the filter the planner steers on late, raw samples with outliers: it flies, but
     # closer to the sphere (docs/estimator.md has both runs' figures).
     assert off["min_obstacle_distance_m"] < on["min_obstacle_distance_m"]
+
+
+# Figures of missions/arrow.yaml before the layout change (the fast-time simulator had its own
+# take-off, goal and landing loop then; it now flies through the live supervisor). A deliberate
+# change of behaviour updates these numbers and says why in its commit.
+ARROW_FIGURES = {
+    "duration_s": 47.05, "min_separation_m": 0.2667, "min_obstacle_distance_m": 0.2397,
+    "min_wall_distance_m": 0.2125, "final_formation_error_m": 0.0078, "reallocations": 8,
+    "distance_flown_m": 106.14, "goals_reached": 3, "completed": True,
+}
+
+
+def test_arrow_figures_are_those_of_the_paper_experiment_run() -> None:
+    s = simulate(load_mission(ARROW)).summary
+    assert {k: s[k] for k in ARROW_FIGURES} == pytest.approx(ARROW_FIGURES, abs=2e-3)

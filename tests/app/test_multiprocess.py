@@ -1,4 +1,4 @@
-"""Issue 4: the planner and the vehicle links as separate processes over zenoh on loopback.
+"""The planner and the vehicle links as separate processes over zenoh on loopback.
 
 A `gcs sim` process (six PX4-like vehicles), two `gcs link` processes each owning part of the
 swarm, a `gcs start --planner-only` process, and a plain zenoh subscriber in this test. Multicast
@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,38 +22,10 @@ import yaml
 import zenoh
 
 from gcs.bus.session import SessionOptions, open_session
+from tests.support.net import free_tcp_port, free_udp_range
 
 ROOT = Path(__file__).resolve().parents[2]
 IDS = ["a", "b", "c", "d", "e", "f"]
-
-
-def _free_ports(count: int) -> list[int]:
-    """``count`` consecutive free UDP ports (checked by binding), from an OS-chosen start."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + count > 65535:
-            continue
-        socks = []
-        try:
-            for p in range(base, base + count):
-                k = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(k)
-                k.bind(("127.0.0.1", p))
-            return list(range(base, base + count))
-        except OSError:
-            continue
-        finally:
-            for k in socks:
-                k.close()
-    raise RuntimeError("no free port range")
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _gcs(*args: str, log: Path) -> subprocess.Popen:
@@ -66,7 +37,7 @@ def _gcs(*args: str, log: Path) -> subprocess.Popen:
 
 
 def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
-    ports = _free_ports(len(IDS))
+    ports = free_udp_range(len(IDS))
     mission = {
         "name": "mp",
         "vehicles": [
@@ -82,7 +53,7 @@ def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
     }
     mfile = tmp_path / "mp.yaml"
     mfile.write_text(yaml.safe_dump(mission))
-    zport = _free_tcp_port()
+    zport = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     summary = tmp_path / "summary.json"
     procs: dict[str, subprocess.Popen] = {}

@@ -11,15 +11,16 @@ from pathlib import Path
 import pytest
 
 from gcs.app.service import ServiceOptions, run_service
-from gcs.flight.supervisor import Phase
-from gcs.mission.model import load_mission
+from gcs.mission import load_mission, parse_mission
+from gcs.mission.status import Phase
+from tests.support.net import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "missions" / "short.yaml"
 
 
 def test_gcs_start_sim_short_mission(tmp_path: Path) -> None:
-    """Issue 3: 4 vehicles, an obstacle, two goals; landed, disarmed, summary and .tlog. The
+    """4 vehicles, an obstacle, two goals; landed, disarmed, summary and .tlog. The
     mission names hardware (PX4 SITL-style udpin ports); --sim flies it on simulated vehicles."""
     import yaml
 
@@ -58,7 +59,7 @@ def test_gcs_start_sim_short_mission(tmp_path: Path) -> None:
 
 
 def test_vehicle_silenced_mid_flight_others_reform(tmp_path: Path) -> None:
-    """Issue 3 item 5: a vehicle that stops answering leaves the formation at once; the others
+    """A vehicle that stops answering leaves the formation at once; the others
     reallocate to N-1 and finish the mission."""
     mission = load_mission(SHORT)
     host_box: dict = {}
@@ -67,7 +68,7 @@ def test_vehicle_silenced_mid_flight_others_reform(tmp_path: Path) -> None:
     def on_status(st) -> None:
         host = host_box.get("host")
         if st.phase == Phase.GOALS and host is not None and not silenced and (
-                st.formation_error is not None):
+                st.formation_error_m is not None):
             silenced.append("c")
             host.silence("c")
 
@@ -94,7 +95,7 @@ def test_vehicle_silenced_mid_flight_others_reform(tmp_path: Path) -> None:
 
 @pytest.mark.heavy
 def test_full_arrow_mission_in_real_time(tmp_path: Path) -> None:
-    """Issue 3: missions/arrow.yaml flown in real time on simulated vehicles reaches the
+    """missions/arrow.yaml flown in real time on simulated vehicles reaches the
     safety figures that gcs simulate reaches (about a minute)."""
     mission = load_mission(ROOT / "missions" / "arrow.yaml")
     s = asyncio.run(run_service(mission, ServiceOptions(summary_path=tmp_path / "s.json")))
@@ -103,13 +104,7 @@ def test_full_arrow_mission_in_real_time(tmp_path: Path) -> None:
 
 
 def test_missing_vehicle_is_named_and_nothing_arms(tmp_path: Path) -> None:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    from gcs.mission.model import parse_mission
-
+    port = free_udp_port()
     base = load_mission(SHORT).model_dump()
     ghost = {"id": "ghost", "link": f"udpin://127.0.0.1:{port}", "system_id": 9}
     base["vehicles"] = [*base["vehicles"][:2], ghost]
@@ -149,8 +144,6 @@ def test_cancel_lands_everyone() -> None:
 
 
 def test_vehicle_that_comes_back_rejoins_when_the_mission_says_so(tmp_path: Path) -> None:
-    from gcs.mission.model import parse_mission
-
     spec = load_mission(SHORT).model_dump()
     spec["timeouts"]["rejoin"] = True
     mission = parse_mission(spec)
@@ -163,7 +156,7 @@ def test_vehicle_that_comes_back_rejoins_when_the_mission_says_so(tmp_path: Path
         if st.allocation:
             allocations.append(sorted(st.allocation))
         if st.phase == Phase.GOALS and host is not None and "silenced" not in box and (
-                st.formation_error is not None):
+                st.formation_error_m is not None):
             box["silenced"] = True
             host.silence("c")
 

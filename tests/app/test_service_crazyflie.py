@@ -1,4 +1,4 @@
-"""Issue 6 end to end: Crazyflies (simulated, reached by cflib over UDP) in `gcs start`, alone
+"""End to end: Crazyflies (simulated, reached by cflib over UDP) in `gcs start`, alone
 and mixed with MAVLink vehicles in one formation; a Crazyflie that stops answering."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from gcs.app.service import ServiceOptions, run_service
-from gcs.flight.supervisor import Phase
-from gcs.mission.model import load_mission, parse_mission
+from gcs.mission import load_mission, parse_mission
+from gcs.mission.status import Phase
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -51,7 +51,7 @@ def test_crazyflie_that_stops_answering_leaves_and_the_rest_reform() -> None:
 
     def on_status(st) -> None:
         host = box.get("host")
-        if host is not None and st.phase == Phase.GOALS and st.formation_error is not None \
+        if host is not None and st.phase == Phase.GOALS and st.formation_error_m is not None \
                 and "silenced" not in box:
             box["silenced"] = "v2"
             host.silence("v2")

@@ -1,0 +1,149 @@
+"""One control step, the same in every phase and in both ``gcs start`` and ``gcs simulate``.
+
+telemetry -> estimate -> plan -> observe -> log (Algorithm 1 at the mission's rate):
+
+1. :meth:`ControlStep.sense`: the telemetry that arrived since the last step goes into the
+   estimator, which predicts every vehicle to the step's time.
+2. :meth:`ControlStep.plan`: the planner (Eqs. (1), (3), (5)-(7)) turns the believed positions
+   into one velocity set point per vehicle; a vehicle without an estimate holds (zero velocity).
+   Above ``offloop_above`` vehicles Eq. (3) is solved in a worker thread and adopted when it
+   lands (scipy's assignment releases the GIL), so the loop keeps its rate.
+3. :meth:`ControlStep.observe`: the observer records the step's figures in the tracker, and the
+   step goes to the step log.
+
+Nothing here knows about phases, vehicles' commands or time beyond the ``now`` it is given.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gcs.flight.sensing import Estimator, Observation, Observer, TelemetryFeed
+from gcs.formation.planner import Planner, PlanStep
+
+if TYPE_CHECKING:
+    from gcs.flight.steplog import StepLogWriter
+    from gcs.flight.tracker import MissionTracker
+    from gcs.formation.obstacles import Obstacle
+
+__all__ = ["Belief", "ControlStep"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Belief:
+    """The estimator's view of the vehicles at one step.
+
+    ``positions`` (N, 3) m, world ENU, NaN rows where ``valid`` is False (no live track yet).
+    """
+
+    ids: tuple[str, ...]
+    positions: np.ndarray
+    valid: np.ndarray  # (N,) bool
+
+    @property
+    def known_ids(self) -> list[str]:
+        return [v for v, ok in zip(self.ids, self.valid, strict=True) if ok]
+
+
+class ControlStep:
+    def __init__(
+        self,
+        planner: Planner,
+        estimator: Estimator,
+        feed: TelemetryFeed,
+        observer: Observer,
+        tracker: MissionTracker,
+        *,
+        log_writer: StepLogWriter | None = None,
+        offloop_above: int | None = None,
+    ) -> None:
+        self.planner = planner
+        self.estimator = estimator
+        self.feed = feed
+        self.observer = observer
+        self.tracker = tracker
+        self.log_writer = log_writer
+        self.offloop_above = offloop_above
+        self._alloc_job: asyncio.Future[Any] | None = None
+
+    def sense(self, now: float, ids: Sequence[str]) -> Belief:
+        """Ingest what arrived up to ``now`` (s) and predict ``ids`` to ``now``."""
+        for tel in self.feed.drain(now):
+            self.estimator.ingest(tel)
+        pred = self.estimator.predict(list(ids), now)
+        q = np.array(pred.positions, dtype=float)
+        q[~pred.valid] = np.nan
+        return Belief(tuple(ids), q, np.asarray(pred.valid, dtype=bool))
+
+    def decision_positions(self, belief: Belief) -> np.ndarray:
+        """The positions phase decisions are taken on (see :class:`Observer`)."""
+        return self.observer.positions(belief.ids, belief.positions)
+
+    def plan(self, belief: Belief, goal: np.ndarray,
+             extra_obstacles: Sequence[Obstacle] = ()) -> tuple[np.ndarray, PlanStep | None]:
+        """Velocity set points for every vehicle of ``belief`` ((N, 3) m/s, ENU; zero for the
+        ones without an estimate), and the planner's step for the known ones (None if none)."""
+        commands = np.zeros((len(belief.ids), 3))
+        known = belief.known_ids
+        if not known:
+            return commands, None
+        step = self._plan(belief.positions[belief.valid], goal, known, extra_obstacles)
+        commands[belief.valid] = step.velocity
+        return commands, step
+
+    def _plan(self, q: np.ndarray, goal: np.ndarray, ids: list[str],
+              extra_obstacles: Sequence[Obstacle]) -> PlanStep:
+        if self.offloop_above is None or len(ids) <= self.offloop_above:
+            return self.planner.step(q, goal, ids, extra_obstacles)
+        job = self._alloc_job
+        if job is not None and job.done():
+            self._alloc_job = None
+            try:
+                self.planner.adopt(*job.result())
+            except Exception as exc:  # a solver failure must not stop the flight
+                log.warning("allocation failed: %s", exc)
+        if self._alloc_job is None:
+            self._alloc_job = asyncio.get_running_loop().run_in_executor(
+                None, self.planner.allocate, q.copy(), np.array(goal, dtype=float), tuple(ids))
+        return self.planner.step(q, goal, ids, extra_obstacles, allocate=False)
+
+    def observe(self, t: float, phase: str, goal: np.ndarray | None, belief: Belief,
+                commands: np.ndarray | None, plan: PlanStep | None) -> Observation:
+        """Record the step at run time ``t`` (s) and write it to the step log.
+
+        ``commands`` are the set points sent to ``belief.ids`` (None while the autopilots fly
+        on their own: take-off and landing).
+        """
+        obs = self.observer.record(t, self.tracker, belief.ids, belief.positions, plan)
+        if self.log_writer is not None:
+            if commands is None:
+                u = np.full((len(obs.ids), 3), math.nan)
+            elif obs.ids == belief.ids:
+                u = commands
+            else:
+                row = {v: k for k, v in enumerate(belief.ids)}
+                u = np.array([commands[row[v]] if v in row else (math.nan,) * 3
+                              for v in obs.ids], dtype=float).reshape(-1, 3)
+            full = plan is not None and len(plan.assign) == len(obs.ids)
+            ferr = plan.formation_error if plan is not None else math.nan
+            self.log_writer.step(t, phase, self.tracker.goal_index if goal is not None else None,
+                                 goal, obs.ids, obs.positions, u,
+                                 plan.assign if full and plan is not None else None,
+                                 ferr, obs.separation_m, obs.obstacle_distance_m)
+        return obs
+
+    def cancel(self) -> None:
+        """Stop waiting for an allocation solved off the loop."""
+        if self._alloc_job is not None:
+            self._alloc_job.cancel()
+            self._alloc_job = None
+

@@ -1,0 +1,118 @@
+"""The supervisor's phases on fast-time vehicles: the same code that flies `gcs start`.
+
+The vehicles are the fast-time world's (:mod:`gcs.app.fastsim.world`) and the clock is the
+world's, so these tests run in simulated time: nothing here waits on the wall clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.app.fastsim.world import (
+    FastWorld,
+    PerfectTelemetry,
+    TruthObserver,
+    WorldClock,
+    WorldSettings,
+)
+from gcs.flight.requests import OperatorRequests
+from gcs.flight.steplog import StepLogWriter, mission_header, read_log
+from gcs.flight.supervisor import FlightRules, MissionAborted, Supervisor
+from gcs.mission import Mission, load_mission
+from gcs.mission.status import MissionEvent, MissionStatus, Phase
+
+ROOT = Path(__file__).resolve().parents[2]
+SHORT = ROOT / "missions" / "short.yaml"
+
+
+def _supervisor(mission: Mission, log: Path | None = None, max_time: float = 300.0,
+                **kwargs: object) -> tuple[Supervisor, FastWorld]:
+    cfg = mission.planner_config()
+    ids = [v.id for v in mission.vehicle_list()]
+    world = FastWorld(ids, mission.start_positions(), float(mission.arena.lo[2]),
+                      WorldSettings(control_rate_hz=mission.control.rate_hz, v_max=cfg.gains.v_max))
+    truth = PerfectTelemetry(world)
+    writer = StepLogWriter(log, mission_header(mission)) if log else None
+    clock = WorldClock(world, max_time, lambda: MissionAborted("out of simulated time"))
+    sup = Supervisor(mission, world.handles, clock, log_writer=writer, estimator=truth,
+                     feed=truth, observer=TruthObserver(world, cfg.obstacles, cfg.room),
+                     rules=FlightRules(takeoff_tolerance_m=0.05, offloop_allocation=False),
+                     **kwargs)  # type: ignore[arg-type]
+    return sup, world
+
+
+def test_phases_run_in_order_and_every_phase_is_observed(tmp_path: Path) -> None:
+    mission = load_mission(SHORT)
+    statuses: list[MissionStatus] = []
+    events: list[MissionEvent] = []
+    sup, world = _supervisor(mission, tmp_path / "log.jsonl", on_status=statuses.append,
+                             on_event=lambda e, v, d: events.append(e))
+    summary = asyncio.run(sup.run())
+    sup.control.log_writer.close()  # type: ignore[union-attr]
+    assert summary["completed"] and summary["failure"] is None
+    phases = [s.phase for s in statuses]
+    order = [Phase.CONNECT, Phase.ARM, Phase.TAKEOFF, Phase.GOALS, Phase.LAND, Phase.DONE]
+    assert [p for p in order if p in phases] == order
+    assert [phases.index(p) for p in order] == sorted(phases.index(p) for p in order)
+    assert events.count(MissionEvent.GOAL_REACHED) == len(mission.flight_goals())
+    log = read_log(tmp_path / "log.jsonl")
+    logged = [st["phase"] for st in log.steps]
+    assert logged[0] == "takeoff" and logged[-1] == "land" and "goals" in logged
+    # One observation per control step: consecutive steps one period apart.
+    t = np.array([st["t"] for st in log.steps])
+    assert np.allclose(np.diff(t), 1.0 / mission.control.rate_hz, atol=1e-6)
+    # Every vehicle landed and disarmed itself, as an autopilot does.
+    assert all(not h.telemetry().armed for h in world.handles.values())  # type: ignore[union-attr]
+    assert np.all(world.state.position[:, 2] <= mission.arena.lo[2] + 0.02)
+
+
+def test_land_request_lands_before_the_last_goal() -> None:
+    mission = load_mission(SHORT)
+    requests = OperatorRequests(mission.arena)
+    sup, world = _supervisor(mission, requests=requests)
+    world.at(8.0, requests.request_land)
+    summary = asyncio.run(sup.run())
+    assert not summary["completed"] and summary["failure"] is None
+    assert summary["goals_reached"] < summary["goals_total"]
+    assert sup.status.phase == Phase.DONE and "before the last goal" in sup.status.message
+    assert np.all(world.state.position[:, 2] <= mission.arena.lo[2] + 0.02)
+
+
+def test_live_goal_replaces_the_current_one() -> None:
+    mission = load_mission(SHORT)
+    sup, world = _supervisor(mission)
+    goal = np.array([1.5, 2.5, 1.0])
+    world.at(6.0, lambda: sup.request_goal(goal))
+    summary = asyncio.run(sup.run())
+    assert summary["completed"]
+    assert any(np.allclose(g, goal) for g in sup.tracker.goals)
+
+
+def test_lost_vehicle_leaves_the_formation_and_the_rest_finish() -> None:
+    mission = load_mission(SHORT)
+    sup, world = _supervisor(mission)
+    gone = mission.vehicle_list()[0].id
+    world.at(6.0, lambda: world.remove(gone))
+    summary = asyncio.run(sup.run())
+    assert summary["completed"] and summary["vehicles_lost"] == [gone]
+    assert gone not in sup.active and sup.status.lost == (gone,)
+
+
+def test_out_of_time_aborts_with_the_reason_and_lands() -> None:
+    mission = load_mission(SHORT)
+    sup, _ = _supervisor(mission, max_time=5.0)
+    summary = asyncio.run(sup.run())
+    assert not summary["completed"] and summary["failure"] == "out of simulated time"
+    assert sup.status.phase == Phase.FAILED
+
+
+@pytest.mark.parametrize("goal", [[float("nan"), 1.0, 1.0], [100.0, 1.0, 1.0], [1.0, 2.0]])
+def test_operator_goals_that_cannot_be_flown_are_refused(goal: list[float]) -> None:
+    requests = OperatorRequests(load_mission(SHORT).arena)
+    with pytest.raises(ValueError, match="goal"):
+        requests.request_goal(goal)
+    assert requests.take_goal() is None
