@@ -2,25 +2,41 @@
 
 from __future__ import annotations
 
+import enum
 import time
+from collections.abc import Mapping
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.live import Live
+from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+if TYPE_CHECKING:
+    from gcs.mission.status import MissionEvent, MissionStatus
 
 __all__ = ["LiveStatus", "SimProgress", "print_summary"]
 
 
+def _name(value: object) -> str:
+    """An enum member's value (``Phase.GOALS`` -> ``goals``), anything else as ``str``."""
+    return str(value.value) if isinstance(value, enum.Enum) else str(value)
+
+
 class SimProgress:
-    """Goals reached as a bar, with simulated time, phase and safety figures beside it."""
+    """Goals reached as a bar, with simulated time, phase and safety figures beside it.
+
+    :meth:`update` takes the fast-time simulator's progress record: ``t`` (s, simulated),
+    ``phase``, ``goal`` (goals reached), ``goals_total``, ``min_separation`` and
+    ``formation_error`` (m, or None).
+    """
 
     def __init__(self, enabled: bool, goals: int):
         self.enabled = enabled
         self._goals = goals
         self._progress: Progress | None = None
-        self._task: Any = None
+        self._task: TaskID | None = None
 
     def __enter__(self) -> SimProgress:
         if self.enabled:
@@ -37,12 +53,12 @@ class SimProgress:
             self._task = self._progress.add_task("simulating", total=self._goals, info="")
         return self
 
-    def update(self, info: dict[str, Any]) -> None:
-        if self._progress is None:
+    def update(self, info: Mapping[str, Any]) -> None:
+        if self._progress is None or self._task is None:
             return
         sep = info.get("min_separation")
         err = info.get("formation_error")
-        text = f"t={info['t']:6.1f}s {info['phase']:<7}"
+        text = f"t={info['t']:6.1f}s {_name(info['phase']):<7}"
         if sep is not None and sep != float("inf"):
             text += f" min sep {sep:.2f} m"
         if err is not None:
@@ -55,7 +71,8 @@ class SimProgress:
             self._progress.stop()
 
 
-def print_summary(summary: dict[str, Any]) -> None:
+def print_summary(summary: Mapping[str, Any]) -> None:
+    """The mission summary as a two-column table; ``vehicles_final`` as a landed count."""
     table = Table(title="mission summary", show_header=False)
     table.add_column("figure", style="bold")
     table.add_column("value")
@@ -72,29 +89,36 @@ def print_summary(summary: dict[str, Any]) -> None:
     Console(stderr=True).print(table)
 
 
+def _metres(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f} m"
+
+
 class LiveStatus:
-    """The live display of ``gcs start``: phase, goal, vehicles, formation error, separation."""
+    """The live display of ``gcs start``: phase, goal, vehicles, formation error, separation.
+
+    :meth:`status` takes each :class:`~gcs.mission.status.MissionStatus` the service publishes
+    and redraws at most every ``min_period_s`` (s); :meth:`event` keeps the last events under
+    the table (or prints them when the table is off but the display is on).
+    """
 
     def __init__(self, enabled: bool, mission_name: str, vehicles: int, min_period_s: float = 0.2):
         self.enabled = enabled
         self.mission_name = mission_name
         self.vehicles = vehicles
         self.min_period_s = min_period_s
-        self._live: Any = None
+        self._live: Live | None = None
         self._last = 0.0
         self._events: list[str] = []
-        self._latest: Any = None
+        self._latest: MissionStatus | None = None
 
     def __enter__(self) -> LiveStatus:
         if self.enabled:
-            from rich.live import Live
-
             self._live = Live(self._render(None), console=Console(stderr=True),
                               refresh_per_second=5, transient=False)
             self._live.start()
         return self
 
-    def _render(self, st: Any) -> Table:
+    def _render(self, st: MissionStatus | None) -> Table:
         table = Table(title=f"gcs start: {self.mission_name}", show_header=False, min_width=50)
         table.add_column("", style="bold")
         table.add_column("")
@@ -102,21 +126,21 @@ class LiveStatus:
             table.add_row("phase", "starting")
             return table
         goal = "-" if st.goal is None else "(" + ", ".join(f"{v:.1f}" for v in st.goal) + ")"
-        table.add_row("phase", st.phase.value)
+        table.add_row("phase", _name(st.phase))
         table.add_row("goal", f"{min(st.goal_index + 1, st.goals_total)}/{st.goals_total} {goal}")
         table.add_row("vehicles", f"{len(st.connected)}/{self.vehicles} connected, "
                                   f"{len(st.active)} in formation"
                                   + (f", lost: {', '.join(st.lost)}" if st.lost else ""))
-        table.add_row("formation error", "-" if st.formation_error is None
-                      else f"{st.formation_error:.3f} m")
-        table.add_row("min separation", "-" if st.min_separation is None
-                      else f"{st.min_separation:.3f} m now, {st.lowest_separation:.3f} m lowest")
+        table.add_row("formation error", _metres(st.formation_error_m))
+        table.add_row("min separation", "-" if st.min_separation_m is None
+                      else f"{st.min_separation_m:.3f} m now, "
+                           f"{_metres(st.lowest_separation_m)} lowest")
         table.add_row("status", st.message)
         for e in self._events[-4:]:
             table.add_row("", f"[dim]{e}[/dim]")
         return table
 
-    def status(self, st: Any) -> None:
+    def status(self, st: MissionStatus) -> None:
         now = time.monotonic()
         self._latest = st
         if self._live is None or now - self._last < self.min_period_s:
@@ -124,8 +148,8 @@ class LiveStatus:
         self._last = now
         self._live.update(self._render(st))
 
-    def event(self, event: str, vehicle_id: str | None, detail: str) -> None:
-        text = f"{event}: {vehicle_id + ': ' if vehicle_id else ''}{detail}"
+    def event(self, event: MissionEvent | str, vehicle_id: str | None, detail: str) -> None:
+        text = f"{_name(event)}: {vehicle_id + ': ' if vehicle_id else ''}{detail}"
         self._events.append(text)
         if self._live is None and self.enabled:
             Console(stderr=True).print(text)

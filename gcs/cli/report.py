@@ -1,21 +1,24 @@
 """``gcs report LOG --out DIR``: the paper's Figs. 9, 10 and 11 and a top-down trajectory plot
-(Fig. 7) from a flight log, as PNG files. Matplotlib with the non-interactive Agg backend."""
+(Fig. 7) from a flight log, as PNG files; and a formation's slots (``gcs formation --plot``).
+
+Matplotlib figures without pyplot, saved by the non-interactive Agg backend. Importing this module
+loads matplotlib (~0.5 s): only the commands that draw import it.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
 from gcs.flight.steplog import FlightLog, read_log
 
 __all__ = ["make_report", "plot_formation"]
 
 
-def _figure() -> Any:
-    from matplotlib.figure import Figure
-
+def _figure() -> Figure:
     return Figure(figsize=(8, 4.5), dpi=110)
 
 
@@ -40,8 +43,6 @@ def _time_plot(log: FlightLog, key: str, ylabel: str, title: str, path: Path,
 
 
 def _trajectories(log: FlightLog, path: Path) -> None:
-    from matplotlib.patches import Circle, Rectangle
-
     fig = _figure()
     ax = fig.add_subplot()
     arena = log.header.get("arena")

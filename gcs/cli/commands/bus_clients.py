@@ -1,0 +1,90 @@
+"""``gcs watch``, ``goal``, ``land`` and ``status``: one-shot and watching clients of a
+mission's bus."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from collections.abc import Awaitable, Callable
+from typing import TypeVar
+
+import pydantic
+
+from gcs.bus.clients import (
+    NoListener,
+    StatusUnavailable,
+    query_status,
+    request_land,
+    send_goal,
+)
+from gcs.bus.keys import KeySpace
+from gcs.bus.session import BusConfigError
+from gcs.bus.watch import watch as watch_bus
+from gcs.cli.commands.live import key_space, session_options, until_signal
+from gcs.cli.commands.missions import load_mission_file
+from gcs.cli.common import ExitCode, UserError
+
+__all__ = ["goal", "land", "status", "watch"]
+
+T = TypeVar("T")
+
+# A one-shot client waits this long (s) for the process it connects to.
+_CLIENT_WAIT_S = 5.0
+
+
+def _client_keys(args: argparse.Namespace) -> KeySpace:
+    if args.mission:
+        return key_space(args, load_mission_file(args.mission).name)
+    return key_space(args)
+
+
+def _run_client(coro_fn: Callable[[], Awaitable[T]]) -> T | None:
+    """Run one client until done; ``None`` if Ctrl-C or SIGTERM stopped it first."""
+    try:
+        return asyncio.run(until_signal(coro_fn))
+    except asyncio.CancelledError:
+        return None
+    except (NoListener, StatusUnavailable, BusConfigError) as exc:
+        raise UserError(str(exc)) from None
+
+
+def watch(args: argparse.Namespace) -> int:
+    """Show every vehicle and the swarm from the bus until ``--duration`` s or Ctrl-C."""
+    keys = _client_keys(args)
+    _run_client(lambda: watch_bus(session_options(args, _CLIENT_WAIT_S), keys,
+                                  duration_s=args.duration,
+                                  plain=True if args.plain else None))
+    return ExitCode.OK
+
+
+def goal(args: argparse.Namespace) -> int:
+    """Send the live goal (x, y, z m, world ENU); a position the schema refuses is a UserError."""
+    keys = _client_keys(args)
+    try:
+        sent = _run_client(lambda: send_goal(session_options(args, _CLIENT_WAIT_S), keys,
+                                             args.x, args.y, args.z))
+    except pydantic.ValidationError:
+        raise UserError(f"goal ({args.x}, {args.y}, {args.z}) is not a valid position") from None
+    if sent is None:
+        return ExitCode.INTERRUPTED
+    print(f"goal {list(sent.position)} sent on {keys.goal}")
+    return ExitCode.OK
+
+
+def land(args: argparse.Namespace) -> int:
+    """Ask the planner to land every vehicle."""
+    keys = _client_keys(args)
+    if _run_client(lambda: request_land(session_options(args, _CLIENT_WAIT_S), keys)) is None:
+        return ExitCode.INTERRUPTED
+    print(f"land request sent on {keys.land}")
+    return ExitCode.OK
+
+
+def status(args: argparse.Namespace) -> int:
+    """Print the planner's current status as indented JSON."""
+    keys = _client_keys(args)
+    answer = _run_client(lambda: query_status(session_options(args, _CLIENT_WAIT_S), keys))
+    if answer is None:
+        return ExitCode.INTERRUPTED
+    print(answer.model_dump_json(indent=2))
+    return ExitCode.OK

@@ -1,0 +1,67 @@
+"""What every ``gcs`` subcommand shares: how it ends, and how its parser is built.
+
+A mistake the user can fix (a broken mission, a missing log, a bad option) raises
+:class:`UserError`; :func:`gcs.cli.main.main` prints it as the one line ``gcs: <message>`` on
+stderr and exits with :attr:`ExitCode.USER_ERROR`, never with a traceback.
+
+Standard library only (not even :mod:`typing`): the parser and ``gcs --help`` import this module,
+and their start-up time is the point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+from collections.abc import Callable, Sequence
+
+__all__ = ["ExitCode", "SubcommandParser", "UserError"]
+
+
+class UserError(Exception):
+    """A mistake the user can fix; printed as one line."""
+
+
+class ExitCode(enum.IntEnum):
+    """The exit status of every ``gcs`` subcommand."""
+
+    OK = 0  # done; for a mission: it completed
+    INCOMPLETE = 1  # a mission ran to its end without completing
+    USER_ERROR = 2  # a UserError (also what argparse exits with on a bad option)
+    INTERRUPTED = 130  # stopped by Ctrl-C or SIGTERM before it was done (128 + SIGINT)
+
+
+ArgumentAdder = Callable[[argparse.ArgumentParser], object]
+
+
+class SubcommandParser(argparse.ArgumentParser):
+    """A subcommand's parser that can add some of its arguments only when it is used.
+
+    A subcommand whose options are defined by a heavy module (``gcs sim``'s, by the simulated
+    vehicles) hands them over with :meth:`add_arguments_later`; ``gcs --help`` and the other
+    subcommands then never import that module.
+    """
+
+    _late_arguments: ArgumentAdder | None = None
+
+    def add_arguments_later(self, adder: ArgumentAdder) -> None:
+        """Run ``adder(self)`` once, before this parser first parses or prints its usage."""
+        self._late_arguments = adder
+
+    def _complete(self) -> None:
+        adder, self._late_arguments = self._late_arguments, None
+        if adder is not None:
+            adder(self)
+
+    def parse_known_args(
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        self._complete()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self) -> str:
+        self._complete()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self._complete()
+        return super().format_help()
