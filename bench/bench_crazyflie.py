@@ -16,8 +16,8 @@ than 5 % of the set points sent are lost, cflib sends less than 90 % of the rate
 vehicle gets less than 90 % of its requested log rate. The simulator reports how late its physics
 tick ran at worst: on a shared machine the process is descheduled for 50-250 ms now and then.
 
-    .venv/bin/python bench/bench_crazyflie.py                  # N = 1, 7, 20
-    .venv/bin/python bench/bench_crazyflie.py --counts 7 --rates 50,200 --phase-s 2
+    .venv/bin/python -m bench.bench_crazyflie                  # N = 1, 7, 20
+    .venv/bin/python -m bench.bench_crazyflie --counts 7 --rates 50,200 --phase-s 2
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Estimator cost (filterpy reference vs numpy batch) and accuracy (filtered vs raw telemetry).
 
-    .venv/bin/python bench/bench_estimator.py            # cost tables (about a minute)
-    .venv/bin/python bench/bench_estimator.py --rms      # and the accuracy table (~1 more min)
+    .venv/bin/python -m bench.bench_estimator            # cost tables (about a minute)
+    .venv/bin/python -m bench.bench_estimator --rms      # and the accuracy table (~1 more min)
 
 Cost, measured in one run so the ratios compare like with like on a shared machine (CPU time of
 this process, best of ``--repeat``):
@@ -16,7 +16,7 @@ Accuracy (``--rms``): Eq. (8) vehicles flying curves at up to 0.5 m/s (and, seco
 abrupt 0.5 m/s velocity steps), telemetry at 50 Hz through ``TelemetryFaults``, planner at 20 Hz;
 RMS distance between what the planner is given for its step time and the truth, for the filter
 (CV, and the CA variant on the filterpy reference) and for the raw newest delivered sample.
-The scenario is the one of tests/test_estimator_scenario.py, longer and over three seeds.
+The scenario is the one of tests/estimation/test_estimator_scenario.py, longer and over three seeds.
 """
 
 from __future__ import annotations
@@ -28,9 +28,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from gcs.app.faults import DeliveryQueue, FaultInjector, TelemetryFaults
-from gcs.estimation.batch import BatchTracks
-from gcs.estimation.swarm import EstimatorSettings, Rejection, SwarmEstimator, VehicleTrack
+from gcs.app.faults import DeliveryQueue, FaultInjector
+from gcs.estimation import (
+    BatchTracks,
+    EstimatorSettings,
+    Rejection,
+    SwarmEstimator,
+    VehicleTrack,
+)
+from gcs.mission import TelemetryFaults
 from links.base import VehicleTelemetry
 from sim.vehicle_model import VehicleModel
 
@@ -150,7 +156,8 @@ DT = 0.01
 
 def curving_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.5
                      ) -> np.ndarray:
-    """As tests/test_estimator_scenario.py: curves, turn rate and speed change every 1-3 s."""
+    """As tests/estimation/test_estimator_scenario.py: curves, turn rate and speed change every
+    1-3 s."""
     heading = rng.uniform(-np.pi, np.pi, n)
     rate, speed = rng.uniform(-1, 1, n), rng.uniform(0.2, vmax, n)
     change = rng.uniform(1, 3, n)

@@ -1,6 +1,6 @@
 """Telemetry in -> set point out, through the real MAVLink link and simulated PX4 vehicles.
 
-    .venv/bin/python bench/bench_latency.py [--sizes 7,50] [--seconds 15] [--sim-process]
+    .venv/bin/python -m bench.bench_latency [--sizes 7,50] [--seconds 15] [--sim-process]
 
 For every set point the supervisor sends, two intervals from the arrival (link receive time) of
 the newest telemetry sample it was computed from:
@@ -20,7 +20,6 @@ import argparse
 import asyncio
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,9 +31,10 @@ import yaml
 
 from gcs.app.service import open_links
 from gcs.flight.supervisor import Supervisor
-from gcs.mission.model import parse_mission
+from gcs.mission import parse_mission
 from links.base import VehicleHandle
 from links.clock import LoopClock
+from tests.support.net import free_udp_range
 
 
 class Timed(VehicleHandle):
@@ -92,29 +92,6 @@ class TickClock(LoopClock):
         self.tick[0] = time.monotonic()
 
 
-def _free_udp_range(count: int) -> int:
-    """First of ``count`` consecutive free UDP ports on 127.0.0.1."""
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + count > 65535:
-            continue
-        socks = []
-        try:
-            for port in range(base, base + count):
-                k = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(k)
-                k.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for k in socks:
-                k.close()
-    raise RuntimeError("no free UDP port range")
-
-
 def mission(n: int, seconds: float, base_port: int | None = None) -> dict:
     side = float(max(6.0, 0.8 * np.ceil(np.sqrt(n)) + 4.0))
     vehicles: dict | list = {"count": n, "origin": [1.0, 1.0], "spacing": 0.7}
@@ -155,7 +132,7 @@ def sim_process(spec: dict, base_port: int):
 
 
 async def measure(n: int, seconds: float, separate: bool) -> np.ndarray:
-    base = _free_udp_range(n) if separate else None
+    base = free_udp_range(n)[0] if separate else None
     spec = mission(n, seconds, base)
     m = parse_mission(spec)
     records: list[tuple[float, ...]] = []

@@ -12,7 +12,7 @@ sends them (what is due in one 10 ms tick goes out together). Both sides get the
 
 Targets: link >= 50,000 messages/s and >= half the bare rate. Run:
 
-    .venv/bin/python bench/bench_link_ingest.py [--vehicles 10] [--seconds 20] [--repeat 5]
+    .venv/bin/python -m bench.bench_link_ingest [--vehicles 10] [--seconds 20] [--repeat 5]
                                                 [--single]  (one message per datagram)
 """
 

@@ -1,8 +1,8 @@
 """Planner step cost (allocation + forces, Algorithm 1) against the paper's per-step ILP.
 
-    .venv/bin/python bench/bench_planner.py            # N = 7 ... 1000, ILP up to N = 200
-    .venv/bin/python bench/bench_planner.py --ilp-max 500 --steps 200
-    .venv/bin/python bench/bench_planner.py --sizes 500,1000 --offloop   # gcs start above N=200
+    .venv/bin/python -m bench.bench_planner            # N = 7 ... 1000, ILP up to N = 200
+    .venv/bin/python -m bench.bench_planner --ilp-max 500 --steps 200
+    .venv/bin/python -m bench.bench_planner --sizes 500,1000 --offloop   # gcs start above N=200
 
 For each N, a swarm flies an arrow towards a goal that jumps 90 degrees every 40 steps (so the
 allocation really changes); the planner is stepped on the positions of a simple integrator of its

@@ -10,8 +10,8 @@ per-vehicle rate stays at or above 45 Hz; since a shared machine can hold even o
 that, the first (smallest) N is also the baseline of the same run, and the largest N within 95 %
 of it is reported too.
 
-    .venv/bin/python bench/bench_sim_capacity.py                 # both port modes
-    .venv/bin/python bench/bench_sim_capacity.py --mode shared --counts 10,50,100,200
+    .venv/bin/python -m bench.bench_sim_capacity                 # both port modes
+    .venv/bin/python -m bench.bench_sim_capacity --mode shared --counts 10,50,100,200
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """`gcs simulate` speed: simulated seconds per wall-clock second on a mission.
 
-    .venv/bin/python bench/bench_simulate.py [--mission missions/arrow.yaml] [--repeat 5]
+    .venv/bin/python -m bench.bench_simulate [--mission missions/arrow.yaml] [--repeat 5]
 
 The baseline is real time itself (a speedup of 1 = as slow as flying it); the planner runs at the
 mission's rate and the dynamics at 200 Hz, as in `gcs simulate`.
@@ -13,7 +13,7 @@ import statistics
 import time
 
 from gcs.app.fastsim import simulate
-from gcs.mission.model import load_mission
+from gcs.mission import load_mission
 
 
 def main() -> None:

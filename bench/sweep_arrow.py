@@ -1,8 +1,8 @@
 """Worst-case safety figures of a mission over every goal order and a set of vehicle removals.
 
-    .venv/bin/python bench/sweep_arrow.py                                  # missions/arrow.yaml
-    .venv/bin/python bench/sweep_arrow.py --mission missions/arrow_table1.yaml
-    .venv/bin/python bench/sweep_arrow.py --mission missions/arrow_table1.yaml \
+    .venv/bin/python -m bench.sweep_arrow                                  # missions/arrow.yaml
+    .venv/bin/python -m bench.sweep_arrow --mission missions/arrow_table1.yaml
+    .venv/bin/python -m bench.sweep_arrow --mission missions/arrow_table1.yaml \
         --set safety_priority=true
 
 Not a speed benchmark: the fast-time simulator flies the mission once per goal order (the seeds
@@ -18,7 +18,7 @@ import argparse
 import yaml
 
 from gcs.app.fastsim import SimOptions, simulate
-from gcs.mission.model import parse_mission
+from gcs.mission import parse_mission
 
 SEEDS = (5, 0, 3, 1, 2, 8)  # numpy permutations of 3 goals: all six orders
 REMOVALS = ({5.0: "uav6"}, {30.0: "uav6"}, {12.0: "uav3"}, {30.0: "uav3"}, {20.0: "uav1"})
