@@ -25,7 +25,7 @@ def main() -> None:
     speedups = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        s = simulate(mission).summary
+        s = simulate(mission).summary.as_dict()
         wall = time.perf_counter() - t0
         speedups.append(s["duration_s"] / wall)
         print(f"simulated {s['duration_s']:.1f} s in {wall:.3f} s wall: {speedups[-1]:.0f}x "

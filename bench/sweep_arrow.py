@@ -42,14 +42,14 @@ def main() -> None:
     rows = []
     for seed in SEEDS:
         spec["goals"]["seed"] = seed
-        s = simulate(parse_mission(spec, args.mission)).summary
+        s = simulate(parse_mission(spec, args.mission)).summary.as_dict()
         rows.append((f"goal order (seed {seed})", s))
     spec["goals"]["seed"] = SEEDS[0]
     mission = parse_mission(spec, args.mission)
     ids = {v.id for v in mission.vehicle_list()}
     for removal in REMOVALS:
         if set(removal.values()) <= ids:
-            s = simulate(mission, SimOptions(removals=removal)).summary
+            s = simulate(mission, SimOptions(removals=removal)).summary.as_dict()
             (t, vid), = removal.items()
             rows.append((f"{vid} lost at {t:g} s", s))
     print(f"{'run':<24} {'completed':>9} {'min sep (m)':>12} {'min obstacle (m)':>17}")

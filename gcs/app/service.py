@@ -34,7 +34,7 @@ from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header
 from gcs.flight.supervisor import Supervisor
 from gcs.mission import Mission, VehicleSpec
-from gcs.mission.status import MissionEvent, MissionStatus
+from gcs.mission.status import MissionEvent, MissionStatus, MissionSummary
 from links.base import Link, VehicleHandle
 from links.clock import LoopClock
 from links.mavlink.tlog import TlogWriter
@@ -116,7 +116,7 @@ async def open_links(
         yield {v.id: handles[v.id] for v in vehicles}, links
 
 
-async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, Any]:
+async def run_service(mission: Mission, options: ServiceOptions) -> MissionSummary:
     """Fly ``mission`` and return its summary (also written to ``options.summary_path``)."""
     tlog = None
     if options.tlog_path is not None:
@@ -173,5 +173,6 @@ async def run_service(mission: Mission, options: ServiceOptions) -> dict[str, An
             tlog.close()
     if options.summary_path:
         options.summary_path.parent.mkdir(parents=True, exist_ok=True)
-        options.summary_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        options.summary_path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n",
+                                        encoding="utf-8")
     return summary

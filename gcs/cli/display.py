@@ -14,7 +14,7 @@ from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedCo
 from rich.table import Table
 
 if TYPE_CHECKING:
-    from gcs.mission.status import MissionEvent, MissionStatus
+    from gcs.mission.status import MissionEvent, MissionStatus, MissionSummary
 
 __all__ = ["LiveStatus", "SimProgress", "print_summary"]
 
@@ -71,12 +71,12 @@ class SimProgress:
             self._progress.stop()
 
 
-def print_summary(summary: Mapping[str, Any]) -> None:
+def print_summary(summary: MissionSummary) -> None:
     """The mission summary as a two-column table; ``vehicles_final`` as a landed count."""
     table = Table(title="mission summary", show_header=False)
     table.add_column("figure", style="bold")
     table.add_column("value")
-    for k, v in summary.items():
+    for k, v in summary.as_dict().items():
         if k == "vehicles_final" and isinstance(v, dict):
             down = [vid for vid, f in v.items()
                     if f.get("armed") is False and f.get("landed") == "on_ground"]

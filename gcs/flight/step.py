@@ -80,9 +80,11 @@ class ControlStep:
         for tel in self.feed.drain(now):
             self.estimator.ingest(tel)
         pred = self.estimator.predict(list(ids), now)
+        valid = np.asarray(pred.valid, dtype=bool)
         q = np.array(pred.positions, dtype=float)
-        q[~pred.valid] = np.nan
-        return Belief(tuple(ids), q, np.asarray(pred.valid, dtype=bool))
+        if not valid.all():
+            q[~valid] = np.nan
+        return Belief(tuple(ids), q, valid)
 
     def decision_positions(self, belief: Belief) -> np.ndarray:
         """The positions phase decisions are taken on (see :class:`Observer`)."""
@@ -92,6 +94,9 @@ class ControlStep:
              extra_obstacles: Sequence[Obstacle] = ()) -> tuple[np.ndarray, PlanStep | None]:
         """Velocity set points for every vehicle of ``belief`` ((N, 3) m/s, ENU; zero for the
         ones without an estimate), and the planner's step for the known ones (None if none)."""
+        if len(belief.ids) and belief.valid.all():  # the usual step: all have an estimate
+            step = self._plan(belief.positions, goal, list(belief.ids), extra_obstacles)
+            return step.velocity, step
         commands = np.zeros((len(belief.ids), 3))
         known = belief.known_ids
         if not known:

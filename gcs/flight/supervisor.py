@@ -30,12 +30,25 @@ import numpy as np
 
 from gcs.estimation import SwarmEstimator
 from gcs.flight.requests import OperatorRequests
-from gcs.flight.sensing import BeliefObserver, Estimator, HandleFeed, Observer, TelemetryFeed
+from gcs.flight.sensing import (
+    BeliefObserver,
+    Estimator,
+    HandleFeed,
+    Observation,
+    Observer,
+    TelemetryFeed,
+)
 from gcs.flight.step import Belief, ControlStep
 from gcs.flight.tracker import MissionTracker
 from gcs.formation.obstacles import Sphere
 from gcs.formation.planner import Planner, PlannerConfig, PlanStep
-from gcs.mission.status import MissionEvent, MissionStatus, Phase
+from gcs.mission.status import (
+    MissionEvent,
+    MissionStatus,
+    MissionSummary,
+    Phase,
+    VehicleOutcome,
+)
 from links.base import CommandError, LandedState, VehicleHandle, VehicleTelemetry
 
 if TYPE_CHECKING:
@@ -160,12 +173,14 @@ class Supervisor:
         if self._on_event:
             self._on_event(event, vehicle_id, detail)
 
+    def _status_due(self) -> bool:
+        return (self._last_status is None
+                or self.clock.now() - self._last_status >= self.rules.status_period_s)
+
     def _publish(self, force: bool = True, **changes: Any) -> None:
         now = self.clock.now()
-        due = (self._last_status is None or force
-               or now - self._last_status >= self.rules.status_period_s)
-        if not due:  # every caller passes all it knows, so the next one is complete
-            return
+        if not (force or self._status_due()):
+            return  # every caller passes all it knows, so the next one is complete
         self.status = dataclasses.replace(
             self.status, **changes,
             connected=tuple(v for v, h in self.handles.items() if h.connected()),
@@ -352,15 +367,16 @@ class Supervisor:
             elif now - goal_started > self.mission.goals.timeout_s:
                 raise MissionAborted(f"goal {self.tracker.goal_index + 1} not reached within "
                                      f"{self.mission.goals.timeout_s:g} s")
-            self._publish_step(goal, belief, obs.separation_m, plan)
+            if self._status_due():
+                self._publish_step(goal, belief, obs, plan)
 
-    def _publish_step(self, goal: np.ndarray, belief: Belief, separation: float,
+    def _publish_step(self, goal: np.ndarray, belief: Belief, obs: Observation,
                       plan: PlanStep | None) -> None:
         self._publish(
             force=False, goal_index=self.tracker.goal_index,
             goal=tuple(float(x) for x in goal),
             formation_error_m=None if plan is None else plan.formation_error,
-            min_separation_m=_finite(separation),
+            min_separation_m=_finite(obs.separation_m),
             lowest_separation_m=_finite(self.tracker.min_separation),
             allocation={} if plan is None else dict(zip(
                 belief.known_ids, (int(a) for a in plan.assign), strict=True)))
@@ -417,7 +433,7 @@ class Supervisor:
                                      f" waiting for {', '.join(missing)}")
             self._publish(force=False)
 
-    async def run(self) -> dict[str, Any]:
+    async def run(self) -> MissionSummary:
         """Fly the whole mission; returns the summary. Lands everyone on failure and on
         cancellation (the cancellation is re-raised after landing)."""
         try:
@@ -449,15 +465,13 @@ class Supervisor:
         except MissionAborted as exc:
             self._event(MissionEvent.LAND_TIMEOUT, str(exc))
 
-    def summary(self) -> dict[str, Any]:
-        landed = {}
+    def summary(self) -> MissionSummary:
+        final = {}
         for vid, h in self.handles.items():
             tel = h.telemetry()
-            landed[vid] = {
-                "armed": None if tel is None else tel.armed,
-                "landed": None if tel is None else tel.landed.value,
-            }
-        return self.tracker.summary(vehicles_final=landed)
+            final[vid] = VehicleOutcome(armed=None if tel is None else tel.armed,
+                                        landed=None if tel is None else tel.landed.value)
+        return self.tracker.summary(vehicles_final=final)
 
 
 def _finite(x: float | None) -> float | None:

@@ -1,7 +1,7 @@
 """Mission progress and figures, shared by the fast-time simulator and the live service.
 
 :class:`MissionTracker` knows the goal sequence (with live goal changes), decides arrival, and
-accumulates the run's safety figures; :meth:`summary` is the ``--summary`` JSON. Pure: the caller
+accumulates the run's safety figures; :meth:`summary` is the ``--summary`` record. Pure: the caller
 passes time and positions.
 """
 
@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from gcs.formation.metrics import min_separation
+from gcs.mission.status import MissionSummary
 
 __all__ = ["MissionTracker"]
 
@@ -36,7 +37,9 @@ class MissionTracker:
     end_time: float | None = None
     completed: bool = False
     failure: str | None = None
-    _last: dict[str, np.ndarray] = field(default_factory=dict)
+    _last: dict[str, np.ndarray] = field(default_factory=dict)  # each vehicle's last position
+    _last_ids: tuple[str, ...] = ()
+    _last_q: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def goals_total(self) -> int:
@@ -88,11 +91,18 @@ class MissionTracker:
             self.reallocations += 1
         if formation_error is not None:
             self.final_formation_error = formation_error
-        for vid, p in zip(ids, q, strict=True):
-            prev = self._last.get(vid)
-            if prev is not None:
-                self.distance_flown += float(np.linalg.norm(p - prev))
-            self._last[vid] = p
+        ids = tuple(ids)
+        if ids == self._last_ids:  # the usual step: the same vehicles as the last one
+            self.distance_flown += float(np.linalg.norm(q - self._last_q, axis=1).sum())
+        else:
+            last = dict(zip(self._last_ids, self._last_q, strict=True))
+            self._last.update(last)
+            for vid, p in zip(ids, q, strict=True):
+                prev = self._last.get(vid)
+                if prev is not None:
+                    self.distance_flown += float(np.linalg.norm(p - prev))
+                self._last[vid] = p
+        self._last_ids, self._last_q = ids, q
         return sep
 
     def check_arrival(self, positions: np.ndarray) -> bool:
@@ -107,27 +117,28 @@ class MissionTracker:
             return True
         return False
 
-    def summary(self, **extra: Any) -> dict[str, Any]:
+    def summary(self, **extra: Any) -> MissionSummary:
+        """The run's :class:`~gcs.mission.status.MissionSummary`; ``extra`` sets its live or
+        fast-time fields."""
         def fin(x: float) -> float | None:
             return round(float(x), 4) if np.isfinite(x) else None
 
         duration = 0.0
         if self.start_time is not None and self.end_time is not None:
             duration = self.end_time - self.start_time
-        out: dict[str, Any] = {
-            "vehicles": self.vehicles,
-            "goals_total": self.goals_total,
-            "goals_reached": self.goals_reached,
-            "completed": self.completed,
-            "duration_s": round(duration, 3),
-            "min_separation_m": fin(self.min_separation),
-            "min_obstacle_distance_m": fin(self.min_obstacle_distance),
-            "min_wall_distance_m": fin(self.min_wall_distance),
-            "final_formation_error_m": fin(self.final_formation_error),
-            "reallocations": self.reallocations,
-            "distance_flown_m": round(self.distance_flown, 3),
-            "vehicles_lost": list(self.vehicles_lost),
-            "failure": self.failure,
-        }
-        out.update(extra)
-        return out
+        return MissionSummary(
+            vehicles=self.vehicles,
+            goals_total=self.goals_total,
+            goals_reached=self.goals_reached,
+            completed=self.completed,
+            duration_s=round(duration, 3),
+            min_separation_m=fin(self.min_separation),
+            min_obstacle_distance_m=fin(self.min_obstacle_distance),
+            min_wall_distance_m=fin(self.min_wall_distance),
+            final_formation_error_m=fin(self.final_formation_error),
+            reallocations=self.reallocations,
+            distance_flown_m=round(self.distance_flown, 3),
+            vehicles_lost=tuple(self.vehicles_lost),
+            failure=self.failure,
+            **extra,
+        )

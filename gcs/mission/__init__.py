@@ -24,7 +24,7 @@ from gcs.mission.sections import (
     VehicleGrid,
     VehicleSpec,
 )
-from gcs.mission.status import MissionEvent, MissionStatus, Phase
+from gcs.mission.status import MissionEvent, MissionStatus, MissionSummary, Phase, VehicleOutcome
 from gcs.mission.telemetry import TelemetryFaults, TelemetryLink
 
 __all__ = [
@@ -38,6 +38,7 @@ __all__ = [
     "MissionError",
     "MissionEvent",
     "MissionStatus",
+    "MissionSummary",
     "ObstacleSpec",
     "Phase",
     "SphereSpec",
@@ -45,6 +46,7 @@ __all__ = [
     "TelemetryLink",
     "TimeoutsSpec",
     "VehicleGrid",
+    "VehicleOutcome",
     "VehicleSpec",
     "load_mission",
     "parse_mission",

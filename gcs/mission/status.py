@@ -1,4 +1,4 @@
-"""The vocabulary of a mission in flight: its phases, its events and its status.
+"""The vocabulary of a mission in flight: its phases, its events, its status and its summary.
 
 One definition shared by the flight code (which produces them), the bus (which carries them: the
 wire form is :class:`gcs.bus.schema.SwarmStatus` and :class:`gcs.bus.schema.BusEvent`, mapped
@@ -9,9 +9,9 @@ so that the bus can use it without importing the flight code.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
-__all__ = ["MissionEvent", "MissionStatus", "Phase"]
+__all__ = ["MissionEvent", "MissionStatus", "MissionSummary", "Phase", "VehicleOutcome"]
 
 
 class Phase(str, enum.Enum):
@@ -64,3 +64,57 @@ class MissionStatus:
     lowest_separation_m: float | None = None  # over the run so far
     allocation: dict[str, int] = field(default_factory=dict)  # vehicle id -> slot
     message: str = ""
+
+
+@dataclass(frozen=True)
+class VehicleOutcome:
+    """One vehicle at the end of a live run (None: never heard)."""
+
+    armed: bool | None
+    landed: str | None  # links.base.LandedState value
+
+
+@dataclass(frozen=True)
+class MissionSummary:
+    """The ``--summary`` record of one run. Distances in metres, times in seconds; ``None``
+    where a figure was never measured (e.g. no obstacle). :meth:`as_dict` is the JSON form.
+
+    ``vehicles_final`` is a live run's (``gcs start``); ``wall_clock_s``, ``speedup``,
+    ``control_rate_hz`` and ``dynamics_hz`` are a fast-time run's (``gcs simulate``).
+    """
+
+    vehicles: int
+    goals_total: int
+    goals_reached: int
+    completed: bool
+    duration_s: float
+    min_separation_m: float | None
+    min_obstacle_distance_m: float | None
+    min_wall_distance_m: float | None
+    final_formation_error_m: float | None
+    reallocations: int
+    distance_flown_m: float
+    vehicles_lost: tuple[str, ...] = ()
+    failure: str | None = None
+    vehicles_final: dict[str, VehicleOutcome] | None = None
+    wall_clock_s: float | None = None
+    speedup: float | None = None
+    control_rate_hz: float | None = None
+    dynamics_hz: float | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        """The JSON form: every figure, and the live or fast-time fields that were set."""
+        out: dict[str, object] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in _OPTIONAL_FIELDS and value is None:
+                continue
+            if f.name == "vehicles_lost":
+                value = list(value)
+            elif f.name == "vehicles_final":
+                value = {vid: {"armed": o.armed, "landed": o.landed} for vid, o in value.items()}
+            out[f.name] = value
+        return out
+
+
+_OPTIONAL_FIELDS = ("vehicles_final", "wall_clock_s", "speedup", "control_rate_hz", "dynamics_hz")

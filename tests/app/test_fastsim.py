@@ -95,8 +95,8 @@ def _reversal_mission(**over: object) -> dict:
 
 def test_fig1_reallocation_beats_frozen_allocation() -> None:
     mission = parse_mission(_reversal_mission())
-    live = simulate(mission).summary
-    frozen = simulate(mission, SimOptions(freeze_allocation=True)).summary
+    live = simulate(mission).summary.as_dict()
+    frozen = simulate(mission, SimOptions(freeze_allocation=True)).summary.as_dict()
     assert live["completed"] and frozen["completed"]
     assert live["distance_flown_m"] < frozen["distance_flown_m"]
     assert live["min_separation_m"] > frozen["min_separation_m"]
@@ -106,7 +106,7 @@ def test_fig1_reallocation_beats_frozen_allocation() -> None:
 def test_vehicle_removed_mid_flight_others_reform() -> None:
     mission = load_mission(ARROW)
     res = simulate(mission, SimOptions(removals={12.0: "uav3"}))
-    s = res.summary
+    s = res.summary.as_dict()
     assert s["completed"], s
     assert s["vehicles_lost"] == ["uav3"]
     assert len(res.ids) == 6 and "uav3" not in res.ids
@@ -117,8 +117,8 @@ def test_vehicle_removed_mid_flight_others_reform() -> None:
 def test_live_goal_change_is_flown() -> None:
     mission = parse_mission(_reversal_mission())
     res = simulate(mission, SimOptions(goal_changes={15.0: (6.0, 6.5, 1.0)}))
-    assert res.summary["completed"]
-    assert res.summary["goals_total"] == 2
+    assert res.summary.as_dict()["completed"]
+    assert res.summary.as_dict()["goals_total"] == 2
 
 
 def test_mission_that_cannot_finish_exits_nonzero(tmp_path: Path) -> None:
@@ -137,7 +137,7 @@ def test_mission_that_cannot_finish_exits_nonzero(tmp_path: Path) -> None:
 @pytest.mark.parametrize("shape", ["wedge", "line", "grid", "circle"])
 def test_other_shapes_fly(shape: str) -> None:
     m = _reversal_mission(formation={"shape": shape, "spacing": 0.6, "altitude": 1.0})
-    s = simulate(parse_mission(m)).summary
+    s = simulate(parse_mission(m)).summary.as_dict()
     assert s["completed"] and s["min_separation_m"] >= 0.2
 
 
@@ -146,8 +146,8 @@ def test_ilp_allocation_flies_the_same_mission() -> None:
     m = parse_mission(
         {**base.model_dump(), "control": {**base.control.model_dump(), "allocation": "ilp"}}
     )
-    s = simulate(m).summary
-    lap = simulate(base).summary
+    s = simulate(m).summary.as_dict()
+    lap = simulate(base).summary.as_dict()
     assert s["completed"]
     assert s["min_separation_m"] == pytest.approx(lap["min_separation_m"], abs=0.02)
 
@@ -161,10 +161,10 @@ def test_report_on_a_bad_log(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 def test_arrow_with_telemetry_faults_and_the_filter_stays_safe() -> None:
     """1 cm noise, 10 % dropouts, 0.5 m outliers, 60 ms latency; the filter on."""
-    on = simulate(load_mission(ROOT / "missions" / "arrow_faults.yaml")).summary
+    on = simulate(load_mission(ROOT / "missions" / "arrow_faults.yaml")).summary.as_dict()
     assert on["completed"]
     assert on["min_separation_m"] >= 0.2 and on["min_obstacle_distance_m"] >= 0.2
-    off = simulate(load_mission(ROOT / "missions" / "arrow_faults_nofilter.yaml")).summary
+    off = simulate(load_mission(ROOT / "missions" / "arrow_faults_nofilter.yaml")).summary.as_dict()
     # Without the filter the planner steers on late, raw samples with outliers: it flies, but
     # closer to the sphere (docs/estimator.md has both runs' figures).
     assert off["min_obstacle_distance_m"] < on["min_obstacle_distance_m"]
@@ -181,5 +181,5 @@ ARROW_FIGURES = {
 
 
 def test_arrow_figures_are_those_of_the_paper_experiment_run() -> None:
-    s = simulate(load_mission(ARROW)).summary
+    s = simulate(load_mission(ARROW)).summary.as_dict()
     assert {k: s[k] for k in ARROW_FIGURES} == pytest.approx(ARROW_FIGURES, abs=2e-3)

@@ -83,7 +83,7 @@ def test_vehicle_silenced_mid_flight_others_reform(tmp_path: Path) -> None:
     opts = ServiceOptions(summary_path=tmp_path / "s.json", on_status=on_status,
                           on_event=on_event,
                           on_simhost=lambda h: host_box.setdefault("host", h))
-    s = asyncio.run(asyncio.wait_for(run_service(mission, opts), 180))
+    s = asyncio.run(asyncio.wait_for(run_service(mission, opts), 180)).as_dict()
     assert silenced == ["c"]
     assert s["vehicles_lost"] == ["c"]
     assert ("vehicle_back", "c", "told to hold and land") in events
@@ -99,6 +99,7 @@ def test_full_arrow_mission_in_real_time(tmp_path: Path) -> None:
     safety figures that gcs simulate reaches (about a minute)."""
     mission = load_mission(ROOT / "missions" / "arrow.yaml")
     s = asyncio.run(run_service(mission, ServiceOptions(summary_path=tmp_path / "s.json")))
+    s = s.as_dict()
     assert s["completed"]
     assert s["min_separation_m"] >= 0.2 and s["min_obstacle_distance_m"] >= 0.2
 
@@ -110,7 +111,7 @@ def test_missing_vehicle_is_named_and_nothing_arms(tmp_path: Path) -> None:
     base["vehicles"] = [*base["vehicles"][:2], ghost]
     base["timeouts"]["connect_s"] = 3.0
     mission = parse_mission(base)
-    s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions()), 60))
+    s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions()), 60)).as_dict()
     assert not s["completed"]
     assert "connect: timed out" in s["failure"] and "ghost" in s["failure"]
     assert "a" not in s["failure"].split("for ")[-1]
@@ -167,7 +168,7 @@ def test_vehicle_that_comes_back_rejoins_when_the_mission_says_so(tmp_path: Path
 
     s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions(
         on_status=on_status, on_event=on_event,
-        on_simhost=lambda h: box.setdefault("host", h))), 180))
+        on_simhost=lambda h: box.setdefault("host", h))), 180)).as_dict()
     assert ("vehicle_back", "c", "rejoins the formation") in events
     lost_at = next(i for i, a in enumerate(allocations) if a == ["a", "b", "d"])
     assert ["a", "b", "c", "d"] in allocations[lost_at:]  # back in the formation

@@ -37,7 +37,7 @@ def test_mixed_mavlink_and_crazyflie_fly_one_formation(tmp_path: Path) -> None:
             kinds["allocated"] = sorted(st.allocation)
 
     s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions(
-        on_status=on_status, on_simhost=lambda h: kinds.setdefault("host", h))), 200))
+        on_status=on_status, on_simhost=lambda h: kinds.setdefault("host", h))), 200)).as_dict()
     host = kinds["host"]
     assert host.px4_ids == ["v1", "v3"] and host.crazyflie_ids == ["v2", "v4"]
     assert kinds["allocated"] == ["v1", "v2", "v3", "v4"]  # one formation of all four
@@ -57,7 +57,7 @@ def test_crazyflie_that_stops_answering_leaves_and_the_rest_reform() -> None:
             host.silence("v2")
 
     s = asyncio.run(asyncio.wait_for(run_service(mission, ServiceOptions(
-        on_status=on_status, on_simhost=lambda h: box.setdefault("host", h))), 200))
+        on_status=on_status, on_simhost=lambda h: box.setdefault("host", h))), 200)).as_dict()
     assert box["silenced"] == "v2"
     assert s["vehicles_lost"] == ["v2"]
     assert s["completed"], s
@@ -69,6 +69,6 @@ def test_seven_crazyflie_arrow_mission() -> None:
     """missions/crazyflie_arrow.yaml with --sim: the paper's experiment on simulated
     Crazyflies, in real time (about a minute)."""
     mission = load_mission(ROOT / "missions" / "crazyflie_arrow.yaml")
-    s = asyncio.run(run_service(mission, ServiceOptions(sim=True)))
+    s = asyncio.run(run_service(mission, ServiceOptions(sim=True))).as_dict()
     assert s["completed"]
     assert s["min_separation_m"] >= 0.2 and s["min_obstacle_distance_m"] >= 0.2

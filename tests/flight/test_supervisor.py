@@ -51,7 +51,7 @@ def test_phases_run_in_order_and_every_phase_is_observed(tmp_path: Path) -> None
     events: list[MissionEvent] = []
     sup, world = _supervisor(mission, tmp_path / "log.jsonl", on_status=statuses.append,
                              on_event=lambda e, v, d: events.append(e))
-    summary = asyncio.run(sup.run())
+    summary = asyncio.run(sup.run()).as_dict()
     sup.control.log_writer.close()  # type: ignore[union-attr]
     assert summary["completed"] and summary["failure"] is None
     phases = [s.phase for s in statuses]
@@ -75,7 +75,7 @@ def test_land_request_lands_before_the_last_goal() -> None:
     requests = OperatorRequests(mission.arena)
     sup, world = _supervisor(mission, requests=requests)
     world.at(8.0, requests.request_land)
-    summary = asyncio.run(sup.run())
+    summary = asyncio.run(sup.run()).as_dict()
     assert not summary["completed"] and summary["failure"] is None
     assert summary["goals_reached"] < summary["goals_total"]
     assert sup.status.phase == Phase.DONE and "before the last goal" in sup.status.message
@@ -87,7 +87,7 @@ def test_live_goal_replaces_the_current_one() -> None:
     sup, world = _supervisor(mission)
     goal = np.array([1.5, 2.5, 1.0])
     world.at(6.0, lambda: sup.request_goal(goal))
-    summary = asyncio.run(sup.run())
+    summary = asyncio.run(sup.run()).as_dict()
     assert summary["completed"]
     assert any(np.allclose(g, goal) for g in sup.tracker.goals)
 
@@ -97,7 +97,7 @@ def test_lost_vehicle_leaves_the_formation_and_the_rest_finish() -> None:
     sup, world = _supervisor(mission)
     gone = mission.vehicle_list()[0].id
     world.at(6.0, lambda: world.remove(gone))
-    summary = asyncio.run(sup.run())
+    summary = asyncio.run(sup.run()).as_dict()
     assert summary["completed"] and summary["vehicles_lost"] == [gone]
     assert gone not in sup.active and sup.status.lost == (gone,)
 
@@ -105,7 +105,7 @@ def test_lost_vehicle_leaves_the_formation_and_the_rest_finish() -> None:
 def test_out_of_time_aborts_with_the_reason_and_lands() -> None:
     mission = load_mission(SHORT)
     sup, _ = _supervisor(mission, max_time=5.0)
-    summary = asyncio.run(sup.run())
+    summary = asyncio.run(sup.run()).as_dict()
     assert not summary["completed"] and summary["failure"] == "out of simulated time"
     assert sup.status.phase == Phase.FAILED
 

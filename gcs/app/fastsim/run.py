@@ -37,7 +37,7 @@ from gcs.estimation import SwarmEstimator
 from gcs.flight.steplog import StepLogWriter, mission_header
 from gcs.flight.supervisor import FlightRules, MissionAborted, Supervisor
 from gcs.mission import Mission
-from gcs.mission.status import MissionStatus
+from gcs.mission.status import MissionStatus, MissionSummary
 
 __all__ = ["SimOptions", "SimResult", "simulate"]
 
@@ -62,7 +62,7 @@ class SimOptions:
 
 @dataclass
 class SimResult:
-    summary: dict[str, Any]
+    summary: MissionSummary
     positions: np.ndarray  # final true positions of the remaining vehicles
     ids: list[str]
 

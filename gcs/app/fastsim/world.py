@@ -93,6 +93,7 @@ class FastWorld:
         self.state = self.model.initial(np.asarray(starts, dtype=float))
         n = len(self.ids)
         self.mode = np.full(n, Mode.IDLE, dtype=np.int8)
+        self._velocity_count = 0
         self.armed = np.zeros(n, dtype=bool)
         self.landed_at = np.full(n, math.nan)  # s; NaN while not landed
         self.setpoint = np.zeros((n, 3))
@@ -133,25 +134,40 @@ class FastWorld:
 
     def _commands(self) -> np.ndarray:
         """Each vehicle's command for the next block, from its mode (m/s, ENU), saturated."""
+        s = self.settings
+        if self._all_velocity:  # the usual block: everyone follows its set point
+            return saturate(self.setpoint, s.v_max)
         z = self.state.position[:, 2]
         u = np.zeros((len(self.ids), 3))
         vel = self.mode == Mode.VELOCITY
         u[vel] = self.setpoint[vel]
         climb = self.mode == Mode.TAKEOFF
-        s = self.settings
         u[climb, 2] = np.clip(TAKEOFF_GAIN * (self.takeoff_z[climb] - z[climb]),
                               -s.takeoff_speed, s.takeoff_speed)
         # Landing pushes down until the motors stop, as a real vehicle presses on the ground.
         u[self.mode == Mode.LAND, 2] = -s.land_speed
         return saturate(u, s.v_max)
 
+    @property
+    def _all_velocity(self) -> bool:
+        return self._velocity_count == len(self.ids)
+
+    def set_mode(self, k: int, mode: Mode) -> None:
+        """Vehicle ``k``'s mode (kept with a count of velocity-controlled vehicles, which lets
+        the usual block skip the per-mode work)."""
+        self._velocity_count += int(mode == Mode.VELOCITY) - int(self.mode[k] == Mode.VELOCITY)
+        self.mode[k] = mode
+
     def _detect_landing(self) -> None:
+        if self._all_velocity:
+            return
         landing = (self.mode == Mode.LAND) & self.armed
         down = landing & (self.state.position[:, 2] <= self.floor_z + LANDED_HEIGHT_M)
         self.landed_at[down & np.isnan(self.landed_at)] = self.t
         done = down & (self.t - self.landed_at >= self.settings.disarm_after_landing_s - 1e-9)
-        self.armed[done] = False
-        self.mode[done] = Mode.IDLE
+        for k in np.flatnonzero(done):
+            self.armed[k] = False
+            self.set_mode(int(k), Mode.IDLE)
 
     # ----- vehicles ------------------------------------------------------------------------
     def row(self, vid: str) -> int | None:
@@ -162,6 +178,7 @@ class FastWorld:
         k = self.row(vid)
         if k is None:
             return
+        self.set_mode(k, Mode.IDLE)
         keep = np.arange(len(self.ids)) != k
         self.state = self.model.remove(self.state, keep)
         for name in ("mode", "armed", "landed_at", "setpoint", "takeoff_z"):
@@ -226,37 +243,38 @@ class FastVehicle(VehicleHandle):
     async def disarm(self) -> None:
         k = self._row("disarm")
         self.world.armed[k] = False
-        self.world.mode[k] = Mode.IDLE
+        self.world.set_mode(k, Mode.IDLE)
 
     async def takeoff(self, altitude_m: float) -> None:
         k = self._row("takeoff")
         if not self.world.armed[k]:
             raise CommandError(self.vehicle_id, "takeoff", "DENIED (not armed)")
         self.world.takeoff_z[k] = self.world.state.position[k, 2] + altitude_m
-        self.world.mode[k] = Mode.TAKEOFF
+        self.world.set_mode(k, Mode.TAKEOFF)
         self.world.landed_at[k] = math.nan
 
     async def start_velocity_control(self) -> None:
         k = self._row("velocity control")
         self.world.setpoint[k] = 0.0
-        self.world.mode[k] = Mode.VELOCITY
+        self.world.set_mode(k, Mode.VELOCITY)
 
     def set_velocity(self, velocity_enu: np.ndarray) -> None:
         k = self.world.row(self.vehicle_id)
         if k is not None:
-            v = np.asarray(velocity_enu, dtype=float).reshape(3)
-            self.world.setpoint[k] = np.where(np.isfinite(v), v, 0.0)
+            x, y, z = (float(c) for c in velocity_enu)
+            # A non-finite set point is never flown: the vehicle holds instead.
+            self.world.setpoint[k] = (x, y, z) if math.isfinite(x + y + z) else (0.0, 0.0, 0.0)
 
     async def hold(self) -> None:
-        self.world.mode[self._row("hold")] = Mode.HOLD
+        self.world.set_mode(self._row("hold"), Mode.HOLD)
 
     async def land(self) -> None:
-        self.world.mode[self._row("land")] = Mode.LAND
+        self.world.set_mode(self._row("land"), Mode.LAND)
 
     async def emergency_stop(self) -> None:
         k = self._row("emergency stop")
         self.world.armed[k] = False
-        self.world.mode[k] = Mode.IDLE
+        self.world.set_mode(k, Mode.IDLE)
 
 
 class SimulatedTelemetry:

@@ -5,21 +5,21 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
 from gcs.app.fastsim import SimOptions, simulate
 from gcs.cli.commands.missions import load_mission_file
 from gcs.cli.common import ExitCode
 from gcs.cli.display import SimProgress, print_summary
+from gcs.mission import MissionSummary
 
 __all__ = ["run", "write_summary"]
 
 
-def write_summary(path: str | None, summary: dict[str, Any]) -> None:
+def write_summary(path: str | None, summary: MissionSummary) -> None:
     """Write ``summary`` as indented JSON to ``path`` (its folder created), if a path is given."""
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        Path(path).write_text(json.dumps(summary.as_dict(), indent=2) + "\n", encoding="utf-8")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,4 +36,4 @@ def run(args: argparse.Namespace) -> int:
     write_summary(args.summary, s)
     if not args.quiet:
         print_summary(s)
-    return ExitCode.OK if s["completed"] else ExitCode.INCOMPLETE
+    return ExitCode.OK if s.completed else ExitCode.INCOMPLETE

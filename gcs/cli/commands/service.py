@@ -42,7 +42,7 @@ def start(args: argparse.Namespace) -> int:
             raise UserError(f"cannot open a link or the bus: {exc}") from None
     if not args.quiet:
         print_summary(summary)
-    return ExitCode.OK if summary.get("completed") else ExitCode.INCOMPLETE
+    return ExitCode.OK if summary.completed else ExitCode.INCOMPLETE
 
 
 def _targets(args: argparse.Namespace) -> tuple[Mission, list[VehicleSpec]]:
