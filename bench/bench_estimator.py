@@ -39,6 +39,7 @@ from gcs.estimation import (
 from gcs.mission import TelemetryFaults
 from links.base import VehicleTelemetry
 from sim.vehicle_model import VehicleModel
+from tests.support.flights import curving_commands
 
 TELEMETRY_HZ, PLANNER_HZ = 50, 20
 LOCAL = EstimatorSettings(stamp_clock="local")
@@ -154,28 +155,6 @@ def math_share(n: int, seconds: float, repeat: int) -> float:
 DT = 0.01
 
 
-def curving_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.5
-                     ) -> np.ndarray:
-    """As tests/estimation/test_estimator_scenario.py: curves, turn rate and speed change every
-    1-3 s."""
-    heading = rng.uniform(-np.pi, np.pi, n)
-    rate, speed = rng.uniform(-1, 1, n), rng.uniform(0.2, vmax, n)
-    change = rng.uniform(1, 3, n)
-    out = np.zeros((steps, n, 3))
-    for k in range(steps):
-        tk = k * DT
-        due = tk >= change
-        if due.any():
-            rate[due] = rng.uniform(-1.2, 1.2, due.sum())
-            speed[due] = rng.uniform(0.1, vmax, due.sum())
-            change[due] = tk + rng.uniform(1, 3, due.sum())
-        heading += rate * DT
-        out[k, :, 0], out[k, :, 1] = speed * np.cos(heading), speed * np.sin(heading)
-        out[k, :, 2] = 0.15 * np.sin(0.7 * tk + np.arange(n))
-    norm = np.linalg.norm(out, axis=2, keepdims=True)
-    return out * np.minimum(1.0, vmax / np.maximum(norm, 1e-12))
-
-
 def step_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.5
                   ) -> np.ndarray:
     """Abrupt set-point changes (a goal switch): a new random 0.5 m/s direction every 1-3 s."""
@@ -240,7 +219,7 @@ def rms_table() -> None:
         "noise only": TelemetryFaults(position_sigma_m=0.01),
         "noise+latency": TelemetryFaults(position_sigma_m=0.01, latency_s=0.06,
                                          latency_jitter_s=0.01),
-        "full, 5% outl": replace(full, outlier_probability=0.05),
+        "full, 5% outl": full.model_copy(update={"outlier_probability": 0.05}),
     }
     cv = LOCAL
     ca = replace(LOCAL, model="ca", backend="filterpy", accel_spectral_density=1.0)
@@ -257,7 +236,8 @@ def rms_table() -> None:
         ("steps", "full (test)", "cv q=0.03", replace(cv, accel_spectral_density=0.03), 0.0),
         ("steps", "full (test)", "cv q=0.01", replace(cv, accel_spectral_density=0.01), 0.0),
     ]
-    cmds = {"curves": curving_commands, "steps": step_commands}
+    cmds = {"curves": lambda n, steps, rng: curving_commands(n, steps, rng, DT),
+            "steps": step_commands}
     print("\nRMS position error at the planner's step times, 4 vehicles, 30 s, seeds 1-3 (cm)")
     print(f"{'flight':<7} {'link':<14} {'filter':<10} {'horizon':>8} {'filtered':>9} "
           f"{'raw':>7} {'raw/filt':>9} {'gated/injected outliers':>24}")

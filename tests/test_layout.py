@@ -13,16 +13,24 @@ import subprocess
 import sys
 from pathlib import Path
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gcs", "links", "sim")
 
 
 def test_import_contract_is_kept() -> None:
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))[
+        "tool"]["importlinter"]["contracts"]
     lint = Path(sys.executable).with_name("lint-imports")
     proc = subprocess.run([str(lint), "--no-cache"], cwd=ROOT, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
-    assert "0 broken" in proc.stdout
+    # Every contract of the file was checked, and kept.
+    assert f"Contracts: {len(contracts)} kept, 0 broken." in proc.stdout, proc.stdout[-2000:]
 
 
 def _function_imports(path: Path) -> list[tuple[int, str]]:
@@ -59,3 +67,14 @@ def test_no_unexplained_import_inside_a_function() -> None:
                     hidden.append(f"{path.relative_to(ROOT)}:{lineno}: {text.strip()}")
     assert not hidden, "imports inside functions without a comment saying why:\n" + "\n".join(
         hidden)
+
+
+def test_the_scan_finds_an_unexplained_import(tmp_path: Path) -> None:
+    path = tmp_path / "m.py"
+    path.write_text("from typing import TYPE_CHECKING\n"
+                    "if TYPE_CHECKING:\n    import os\n"
+                    "def f():\n    import json\n    # numpy is slow to import\n"
+                    "    import numpy\n    import sys  # optional\n", encoding="utf-8")
+    found = _function_imports(path)
+    assert [line for line, _ in found] == [5, 7, 8]
+    assert [_explained(path, line) for line, _ in found] == [False, True, True]

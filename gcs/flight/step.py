@@ -2,8 +2,9 @@
 
 telemetry -> estimate -> plan -> observe -> log (Algorithm 1 at the mission's rate):
 
-1. :meth:`ControlStep.sense`: the telemetry that arrived since the last step goes into the
-   estimator, which predicts every vehicle to the step's time.
+1. :meth:`ControlStep.ingest` and :meth:`ControlStep.predict`: the telemetry that arrived since
+   the last step goes into the estimator, which then predicts every vehicle to the step's time
+   (the caller decides in between which vehicles are lost).
 2. :meth:`ControlStep.plan`: the planner (Eqs. (1), (3), (5)-(7)) turns the believed positions
    into one velocity set point per vehicle; a vehicle without an estimate holds (zero velocity).
    Above ``offloop_above`` vehicles Eq. (3) is solved in a worker thread and adopted when it
@@ -65,6 +66,7 @@ class ControlStep:
         *,
         log_writer: StepLogWriter | None = None,
         offloop_above: int | None = None,
+        resync_after_s: float = math.inf,
     ) -> None:
         self.planner = planner
         self.estimator = estimator
@@ -73,12 +75,29 @@ class ControlStep:
         self.tracker = tracker
         self.log_writer = log_writer
         self.offloop_above = offloop_above
+        self.resync_after_s = resync_after_s
+        self._last_ingest: float | None = None
         self._alloc_job: asyncio.Future[Any] | None = None
 
-    def sense(self, now: float, ids: Sequence[str]) -> Belief:
-        """Ingest what arrived up to ``now`` (s) and predict ``ids`` to ``now``."""
-        for tel in self.feed.drain(now):
+    def ingest(self, now: float) -> None:
+        """Give the estimator everything that arrived up to ``now`` (s).
+
+        Telemetry is latest-value: while the caller was away longer than ``resync_after_s``
+        (waiting for the vehicles to answer a command), the samples in between are gone, and a
+        track would take the gap for the vehicle's own silence and end. So after such a gap the
+        tracks of the vehicles heard again start afresh from their newest sample; a vehicle that
+        really fell silent is lost through its link's ``connected()``.
+        """
+        samples = list(self.feed.drain(now))
+        if self._last_ingest is not None and now - self._last_ingest > self.resync_after_s:
+            for vid in {tel.vehicle_id for tel in samples}:
+                self.estimator.forget(vid)
+        self._last_ingest = now
+        for tel in samples:
             self.estimator.ingest(tel)
+
+    def predict(self, now: float, ids: Sequence[str]) -> Belief:
+        """The estimator's view of ``ids`` at ``now`` (s)."""
         pred = self.estimator.predict(list(ids), now)
         valid = np.asarray(pred.valid, dtype=bool)
         q = np.array(pred.positions, dtype=float)

@@ -115,15 +115,17 @@ class Supervisor:
         self.tracker = MissionTracker(goals=list(mission.flight_goals()),
                                       tolerance=mission.goals.tolerance,
                                       vehicles=len(self.handles))
+        settings = mission.estimator_settings()
         self.control = ControlStep(
             Planner(config),
-            estimator or SwarmEstimator(mission.estimator_settings()),
+            estimator or SwarmEstimator(settings),
             feed or HandleFeed(self.handles),
             observer or BeliefObserver(config.obstacles, config.room),
             self.tracker,
             log_writer=log_writer,
             offloop_above=(mission.control.offloop_allocation_above
                            if self.rules.offloop_allocation else None),
+            resync_after_s=settings.timeout_s,
         )
         self.status = MissionStatus(mission=mission.name, goals_total=self.tracker.goals_total)
         self._log = log_writer
@@ -233,11 +235,13 @@ class Supervisor:
             yield now
 
     def _sense(self, now: float) -> Belief:
-        """Losses first (the planner must not see a lost vehicle), then the estimate."""
+        """Telemetry in, then losses (a track is judged on everything that arrived, and the
+        planner must not see a lost vehicle), then the estimate of the others."""
+        self.control.ingest(now)
         self._check_losses(now)
         if not self.active:
             raise MissionAborted("every vehicle was lost")
-        return self.control.sense(now, self.active)
+        return self.control.predict(now, self.active)
 
     # ----- phases --------------------------------------------------------------------------------
     async def connect(self) -> None:
@@ -421,10 +425,9 @@ class Supervisor:
         """Control steps while the autopilots land ``ids``, until every one has landed."""
         deadline = self.clock.now() + self.mission.timeouts.land_s
         async for now in self._ticks():
-            # No loss checks while landing: autopilots may go quiet on the ground, and a lost
-            # vehicle's own failsafe lands it anyway.
-            belief = self.control.sense(now, self.active)
-            self.control.observe(self._t(), Phase.LAND.value, None, belief, None, None)
+            with contextlib.suppress(MissionAborted):  # everyone lost: nothing left to observe
+                belief = self._sense(now)
+                self.control.observe(self._t(), Phase.LAND.value, None, belief, None, None)
             missing = [v for v in ids if not landed(v)]
             if not missing:
                 return

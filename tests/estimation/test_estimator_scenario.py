@@ -18,6 +18,7 @@ from gcs.app.faults import DeliveryQueue, FaultInjector
 from gcs.estimation import EstimatorSettings, Rejection, SwarmEstimator
 from gcs.mission import TelemetryFaults
 from sim.vehicle_model import VehicleModel
+from tests.support.flights import curving_commands
 
 DT = 0.01  # truth step, s (telemetry every 2 steps = 50 Hz, planner every 5 = 20 Hz)
 FAULTS = TelemetryFaults(
@@ -31,27 +32,6 @@ FAULTS = TelemetryFaults(
 )
 
 
-def curving_commands(n: int, steps: int, rng: np.random.Generator, vmax: float = 0.5) -> np.ndarray:
-    """(steps, n, 3) velocity set points, m/s: curves whose turn rate and speed change every
-    1-3 s, a slow vertical weave, saturated at vmax."""
-    heading = rng.uniform(-np.pi, np.pi, n)
-    rate, speed = rng.uniform(-1, 1, n), rng.uniform(0.2, vmax, n)
-    change = rng.uniform(1, 3, n)
-    out = np.zeros((steps, n, 3))
-    for k in range(steps):
-        t = k * DT
-        due = t >= change
-        if due.any():
-            rate[due] = rng.uniform(-1.2, 1.2, due.sum())
-            speed[due] = rng.uniform(0.1, vmax, due.sum())
-            change[due] = t + rng.uniform(1, 3, due.sum())
-        heading += rate * DT
-        out[k, :, 0], out[k, :, 1] = speed * np.cos(heading), speed * np.sin(heading)
-        out[k, :, 2] = 0.15 * np.sin(0.7 * t + np.arange(n))
-    norm = np.linalg.norm(out, axis=2, keepdims=True)
-    return out * np.minimum(1.0, vmax / np.maximum(norm, 1e-12))
-
-
 def fly(
     settings: EstimatorSettings, n: int = 4, seconds: float = 20.0, seed: int = 1
 ) -> tuple[float, float, SwarmEstimator]:
@@ -59,7 +39,7 @@ def fly(
     rng = np.random.default_rng(seed)
     model = VehicleModel(DT, floor_z=None)
     steps = int(seconds / DT)
-    cmd = curving_commands(n, steps, rng)
+    cmd = curving_commands(n, steps, rng, DT)
     state = model.initial(np.column_stack([rng.uniform(-2, 2, (n, 2)), np.ones(n)]))
     inj, queue = FaultInjector(FAULTS, np.random.default_rng(seed + 1)), DeliveryQueue()
     ids = [f"cf{i}" for i in range(n)]

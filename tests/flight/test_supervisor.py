@@ -7,18 +7,21 @@ world's, so these tests run in simulated time: nothing here waits on the wall cl
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gcs.app.fastsim.world import (
+    FastVehicle,
     FastWorld,
     PerfectTelemetry,
     TruthObserver,
     WorldClock,
     WorldSettings,
 )
+from gcs.estimation import SwarmEstimator
 from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header, read_log
 from gcs.flight.supervisor import FlightRules, MissionAborted, Supervisor
@@ -116,3 +119,36 @@ def test_operator_goals_that_cannot_be_flown_are_refused(goal: list[float]) -> N
     with pytest.raises(ValueError, match="goal"):
         requests.request_goal(goal)
     assert requests.take_goal() is None
+
+
+class _SlowLander(FastVehicle):
+    """Takes 2 s of the world's time to accept LAND, as a radio link with retries may."""
+
+    async def land(self) -> None:
+        await self.world_clock.sleep_until(self.world_clock.now() + 2.0)
+        await super().land()
+
+
+def test_a_command_slower_than_the_track_timeout_loses_nobody() -> None:
+    """While the supervisor waits for an answer it reads no telemetry; the tracks must not
+    take that gap for the vehicles' silence (they stay connected throughout)."""
+    mission = load_mission(SHORT)
+    cfg = mission.planner_config()
+    ids = [v.id for v in mission.vehicle_list()]
+    world = FastWorld(ids, mission.start_positions(), float(mission.arena.lo[2]),
+                      WorldSettings(control_rate_hz=mission.control.rate_hz, v_max=cfg.gains.v_max))
+    clock = WorldClock(world, 300.0, lambda: MissionAborted("out of simulated time"))
+    handles = {}
+    for vid in ids:
+        h = _SlowLander(world, vid)
+        h.world_clock = clock  # type: ignore[attr-defined]
+        handles[vid] = h
+    # The live feed: the newest snapshot of each handle, once per control step.
+    settings = dataclasses.replace(mission.estimator_settings(), stamp_clock="local")
+    assert settings.timeout_s < 2.0
+    sup = Supervisor(mission, handles, clock, estimator=SwarmEstimator(settings),
+                     observer=TruthObserver(world, cfg.obstacles, cfg.room),
+                     rules=FlightRules(takeoff_tolerance_m=0.05, offloop_allocation=False))
+    summary = asyncio.run(sup.run()).as_dict()
+    assert summary["completed"] and summary["vehicles_lost"] == []
+    assert np.all(world.state.position[:, 2] <= mission.arena.lo[2] + 0.02)

@@ -4,4 +4,5 @@
   condition (real time or a :class:`links.clock.ManualClock`).
 - :mod:`tests.support.net`: free loopback ports.
 - :mod:`tests.support.bus`: real zenoh sessions on 127.0.0.1.
+- :mod:`tests.support.flights`: set-point histories for estimator tests and benches.
 """

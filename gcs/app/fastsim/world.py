@@ -99,7 +99,6 @@ class FastWorld:
         self.setpoint = np.zeros((n, 3))
         self.takeoff_z = np.zeros(n)
         self.t = 0.0
-        self.blocks: list[tuple[tuple[str, ...], np.ndarray]] = []  # trace since last taken
         self._timers: list[tuple[float, int, Callable[[], None]]] = []
         self._timer_seq = 0
         self.listeners: list[Callable[[float, np.ndarray, list[str]], None]] = []
@@ -126,7 +125,6 @@ class FastWorld:
         t0 = self.t
         self.state, trace = self.model.advance(self.state, u, self.substeps)
         self.t += self.substeps * self.dt
-        self.blocks.append((tuple(self.ids), trace[:, 0]))
         for listener in self.listeners:
             listener(t0, trace, self.ids)
         self._detect_landing()
@@ -188,17 +186,20 @@ class FastWorld:
 
     def positions(self, ids: Sequence[str]) -> np.ndarray:
         """True positions of ``ids`` now, (N, 3) m (NaN for a vehicle not in the world)."""
+        return self._rows(ids, self.state.position)
+
+    def velocities(self, ids: Sequence[str]) -> np.ndarray:
+        """True velocities of ``ids`` now, (N, 3) m/s (NaN for a vehicle not in the world)."""
+        return self._rows(ids, self.state.velocity)
+
+    def _rows(self, ids: Sequence[str], values: np.ndarray) -> np.ndarray:
         if list(ids) == self.ids:
-            return self.state.position.copy()
+            return values.copy()
         out = np.full((len(ids), 3), math.nan)
         for i, vid in enumerate(ids):
             k = self._index.get(vid)
             if k is not None:
-                out[i] = self.state.position[k]
-        return out
-
-    def take_blocks(self) -> list[tuple[tuple[str, ...], np.ndarray]]:
-        out, self.blocks = self.blocks, []
+                out[i] = values[k]
         return out
 
 
@@ -327,16 +328,8 @@ class PerfectTelemetry:
         pass
 
     def predict(self, ids: Sequence[str], t_s: float) -> SwarmPrediction:
-        w = self.world
-        q = w.positions(ids)
-        if list(ids) == w.ids:
-            v = w.state.velocity.copy()
-        else:
-            v = np.full_like(q, math.nan)
-            for i, vid in enumerate(ids):
-                if (k := w.row(vid)) is not None:
-                    v[i] = w.state.velocity[k]
-        return SwarmPrediction(q, v, None, ~np.isnan(q[:, 0]))
+        q = self.world.positions(ids)
+        return SwarmPrediction(q, self.world.velocities(ids), None, ~np.isnan(q[:, 0]))
 
     def ended(self, now_s: float) -> list[str]:
         return []  # a vehicle taken out of the world is lost through connected()
@@ -353,6 +346,8 @@ class TruthObserver:
         self.world = world
         self._obstacles = obstacles
         self._room = room
+        self._traces: list[np.ndarray] = []  # positions (S, N, 3) of each block since the last
+        world.listeners.append(lambda t0, trace, ids: self._traces.append(trace[:, 0]))
 
     def positions(self, ids: Sequence[str], believed: np.ndarray) -> np.ndarray:
         return self.world.positions(ids)
@@ -361,7 +356,7 @@ class TruthObserver:
                believed: np.ndarray, plan: PlanStep | None) -> Observation:
         w = self.world
         q = w.state.position.copy()
-        traces = [trace for _, trace in w.take_blocks()]
+        traces, self._traces = self._traces, []
         flat = np.concatenate([q, *(tr.reshape(-1, 3) for tr in traces)])
         d_o = obstacle_distance(flat, self._obstacles)
         d_w = wall_distance(flat, self._room)
