@@ -14,7 +14,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 from collections import defaultdict
@@ -23,13 +25,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
+from gcs.app.guarding import link_guard
 from gcs.app.simhost import SimHost
 from gcs.app.simhost import link_options as options_for
 from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
 from gcs.bus.planner_side import PlannerBus
 from gcs.bus.schema import Goal
-from gcs.bus.session import SessionOptions, open_session_async
+from gcs.bus.session import EndpointInUse, SessionOptions, open_session_async
 from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header
 from gcs.flight.supervisor import Supervisor
@@ -40,7 +45,8 @@ from links.clock import LoopClock
 from links.mavlink.tlog import TlogWriter
 from links.registry import LinkTarget, default_registry
 
-__all__ = ["LinkConfigError", "ServiceOptions", "open_links", "run_service"]
+__all__ = ["LinkConfigError", "ServiceOptions", "SummaryError", "open_bus", "open_links",
+           "run_service"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +69,13 @@ class ServiceOptions:
     on_event: Callable[[MissionEvent, str | None, str], None] | None = None
     on_supervisor: Callable[[Supervisor], None] | None = None  # tests: reach the supervisor
     on_simhost: Callable[[SimHost], None] | None = None  # tests: reach the simulated vehicles
+    # The run's summary, also when Ctrl-C interrupted it (run_service then raises
+    # CancelledError, after everyone was told to land and the summary was written).
+    on_summary: Callable[[MissionSummary], None] | None = None
+    # The bus's listen endpoints are a default nobody asked for (`gcs start` with no bus option):
+    # if one is taken, fly with the bus inside the process and say so through on_notice.
+    listen_optional: bool = False
+    on_notice: Callable[[str], None] | None = None  # one line for the operator
 
 
 def is_simulated(spec: VehicleSpec, force_sim: bool) -> bool:
@@ -89,8 +102,11 @@ async def open_links(
         links: list[Link] = []
         sim = [v for v in vehicles if is_simulated(v, force_sim)]
         if sim:
-            host = await stack.enter_async_context(SimHost(mission, sim, tlog=tlog,
-                                                           link_options=link_options))
+            try:
+                host = await stack.enter_async_context(SimHost(mission, sim, tlog=tlog,
+                                                               link_options=link_options))
+            except ValueError as exc:  # e.g. a signing key file that cannot be used
+                raise LinkConfigError(f"simulated vehicles: {exc}") from None
             links.extend(host.links)
             if on_simhost:
                 on_simhost(host)
@@ -116,8 +132,35 @@ async def open_links(
         yield {v.id: handles[v.id] for v in vehicles}, links
 
 
+async def open_bus(options: ServiceOptions) -> zenoh.Session:
+    """The service's bus session. A taken default endpoint (``listen_optional``) is not worth
+    failing the mission for: the bus then stays in the process, and ``on_notice`` says so.
+
+    Raises:
+        EndpointInUse: an endpoint that was asked for is taken.
+        BusConfigError: the session cannot be opened otherwise.
+    """
+    bus = options.bus or SessionOptions()
+    try:
+        return await open_session_async(bus)
+    except EndpointInUse as exc:
+        if not options.listen_optional:
+            raise
+        line = (f"{exc}: flying with the bus inside this process, so gcs watch/status/goal/land "
+                "cannot reach this mission (another port: --listen tcp/127.0.0.1:PORT)")
+        if options.on_notice is not None:
+            options.on_notice(line)
+        else:
+            log.warning("%s", line)
+        return await open_session_async(dataclasses.replace(bus, listen=()))
+
+
 async def run_service(mission: Mission, options: ServiceOptions) -> MissionSummary:
-    """Fly ``mission`` and return its summary (also written to ``options.summary_path``)."""
+    """Fly ``mission`` and return its summary (also written to ``options.summary_path`` and
+    given to ``options.on_summary``). Cancelled (Ctrl-C), it raises CancelledError once everyone
+    was told to land, after writing the summary (``interrupted: true``) all the same.
+
+    Raises :class:`SummaryError` if the summary cannot be written (after the flight)."""
     tlog = None
     if options.tlog_path is not None:
         options.tlog_path.parent.mkdir(parents=True, exist_ok=True)
@@ -125,24 +168,24 @@ async def run_service(mission: Mission, options: ServiceOptions) -> MissionSumma
     writer = StepLogWriter(options.log_path, mission_header(mission)) if options.log_path else None
     keys = KeySpace(options.prefix) if options.prefix else KeySpace.for_mission(mission.name)
     ids = [v.id for v in mission.vehicle_list()]
-    requests = OperatorRequests(mission.arena)
+    summary: MissionSummary | None = None
+    requests = OperatorRequests(mission)
 
     def on_goal(goal: Goal) -> None:
-        try:
-            requests.request_goal(goal.position)
-        except ValueError as exc:
-            log.warning("goal from %s refused: %s", goal.source or "the bus", exc)
+        # Raises GoalRefused (a ValueError) with the reason: the bus replies it to the sender.
+        requests.request_goal(goal.position, goal.source)
 
     try:
         async with contextlib.AsyncExitStack() as stack:
-            session = await open_session_async(options.bus or SessionOptions())
+            session = await open_bus(options)
             stack.callback(session.close)
             if not options.planner_only:
                 _, links = await stack.enter_async_context(
                     open_links(mission, force_sim=options.sim, tlog=tlog,
                                link_options=options.link_options,
                                on_simhost=options.on_simhost))
-                bridge = LinkBridge(session, links, keys, name="embedded")
+                bridge = LinkBridge(session, links, keys, name="embedded",
+                                    guard=link_guard(mission))
                 await bridge.start()
                 stack.push_async_callback(bridge.close)
             bus = PlannerBus(session, keys, ids, on_goal=on_goal,
@@ -165,14 +208,42 @@ async def run_service(mission: Mission, options: ServiceOptions) -> MissionSumma
                              on_status=on_status, on_event=on_event, requests=requests)
             if options.on_supervisor:
                 options.on_supervisor(sup)
-            summary = await sup.run()
+            try:
+                summary = await sup.run()
+            except asyncio.CancelledError:
+                # Ctrl-C: the supervisor told everyone to land before this; say so on file.
+                summary = sup.summary()
+                raise
     finally:
         if writer:
             writer.close()
         if tlog is not None:
             tlog.close()
-    if options.summary_path:
-        options.summary_path.parent.mkdir(parents=True, exist_ok=True)
-        options.summary_path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n",
-                                        encoding="utf-8")
+        if summary is not None:
+            try:
+                _finish(options, summary)
+            except SummaryError as exc:
+                if not summary.interrupted:
+                    raise
+                log.error("%s", exc)  # the interruption is what the caller must hear of
+    assert summary is not None  # sup.run() returned
     return summary
+
+
+class SummaryError(OSError):
+    """The ``--summary`` file cannot be written; the message names it and says why."""
+
+
+def _finish(options: ServiceOptions, summary: MissionSummary) -> None:
+    """Hand the summary over and write it to ``options.summary_path``; raises
+    :class:`SummaryError`."""
+    if options.on_summary:
+        options.on_summary(summary)
+    path = options.summary_path
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise SummaryError(f"cannot write the summary {path}: {exc.strerror or exc}") from None

@@ -13,6 +13,10 @@ Each simulated vehicle is reached through the real link over loopback UDP, exact
 
 The simulated vehicles start where the mission says (``start``), or on a grid in the arena's
 corner, on the floor.
+
+MAVLink signing: a vehicle whose mission URI names a key (``?signing=KEYFILE``) gets that key,
+and so does the link that reaches it: the simulated vehicle signs and checks by the same rules as
+hardware would, through the real link.
 """
 
 from __future__ import annotations
@@ -20,15 +24,17 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Sequence
 from typing import Any
+from urllib.parse import parse_qs, quote, urlsplit
 
 from gcs.mission import Mission, VehicleSpec
 from links.base import Link
+from links.mavlink.signing import load_key_file
 from links.mavlink.tlog import TlogWriter
 from links.registry import LinkTarget, default_registry, protocol_of
 from sim.crazyflie.swarm import CrazyflieSwarm
 from sim.mavlink.swarm import SimSwarm
 
-__all__ = ["SimHost", "link_options", "sim_kind"]
+__all__ = ["SimHost", "link_options", "signing_path", "sim_kind"]
 
 CRAZYFLIE = "links.crazyflie"  # the protocol package of a URI, as the link registry names it
 
@@ -45,6 +51,13 @@ def link_options(uri: str, mission: Mission, overrides: dict[str, Any] | None = 
     if tlog is not None:
         opts["tlog"] = tlog
     return opts
+
+
+def signing_path(uri: str) -> str | None:
+    """The key file a link URI names with ``?signing=``, or None (the URI is not otherwise
+    checked: under ``--sim`` a hardware URI is only a placeholder)."""
+    values = parse_qs(urlsplit(uri).query).get("signing")
+    return values[-1] if values else None
 
 
 def sim_kind(spec: VehicleSpec) -> str:
@@ -103,9 +116,12 @@ class SimHost:
         registry = default_registry()
         if px4:
             sysids = [v.system_id or (k + 1) for k, v in enumerate(px4)]
+            keys = [signing_path(v.link) for v in px4]
             ports = []
-            for v, sysid in zip(px4, sysids, strict=True):
-                link = registry.open("udpin://127.0.0.1:0", [LinkTarget(v.id, sysid)],
+            for v, sysid, key in zip(px4, sysids, keys, strict=True):
+                # The vehicle's key, if its URI names one, on the link that reaches it.
+                query = f"?signing={quote(key, safe='/~')}" if key else ""
+                link = registry.open(f"udpin://127.0.0.1:0{query}", [LinkTarget(v.id, sysid)],
                                      **link_options("udpin://", self.mission, self.link_options,
                                                     self.tlog))
                 await link.start()
@@ -117,7 +133,8 @@ class SimHost:
                 self.link_uris.add(uri)
                 self.uris[v.id] = (uri, sysid)
             self.px4 = SimSwarm([starts[index[v.id]] for v in px4], sysids, gcs_ports=ports,
-                                local_base_port=0, floor_z=float(self.mission.arena.lo[2]))
+                                local_base_port=0, floor_z=float(self.mission.arena.lo[2]),
+                                signing_keys=[load_key_file(k) if k else None for k in keys])
             await self.px4.start()
             self._stack.push_async_callback(self.px4.close)
             self.px4_ids = [v.id for v in px4]

@@ -7,9 +7,11 @@ Each takes the parsed session options and the mission's key space. A function gi
 The status comes back in its wire form (:func:`query_status`, what ``gcs status`` prints as JSON)
 or as the service's own :class:`~gcs.mission.status.MissionStatus` (:func:`query_mission_status`).
 
-Goals and land requests are published reliably once a subscriber (the planner) is known to be
-there: publishing into an empty bus would silently go nowhere, so the call raises
-:class:`NoListener` instead.
+A live goal is a query (:func:`submit_goal`, what ``gcs goal`` does): the planner checks it as it
+checked the mission's goals and answers accepted or refused with the reason. Land requests (and
+goals sent with :func:`send_goal`, the unacknowledged put of the bus's first version) are
+published reliably once a subscriber (the planner) is known to be there: publishing into an empty
+bus would silently go nowhere, so the call raises :class:`NoListener` instead.
 """
 
 from __future__ import annotations
@@ -18,16 +20,29 @@ import asyncio
 import contextlib
 import time
 from collections.abc import Callable
+from typing import TypeVar
 
 import zenoh
 
 from gcs.bus.keys import KeySpace
-from gcs.bus.schema import BusMessage, Goal, LandRequest, PayloadError, SwarmStatus, decode, encode
+from gcs.bus.schema import (
+    BusMessage,
+    Goal,
+    GoalReply,
+    LandRequest,
+    PayloadError,
+    SwarmStatus,
+    decode,
+    encode,
+)
 from gcs.bus.session import QOS_COMMAND, SessionOptions, open_session_async
 from gcs.bus.watch import WatchModel, watch
 from gcs.mission.status import MissionStatus
 
+M = TypeVar("M", bound=BusMessage)
+
 __all__ = [
+    "GoalUnanswered",
     "NoListener",
     "StatusUnavailable",
     "WatchModel",
@@ -35,6 +50,7 @@ __all__ = [
     "query_status",
     "request_land",
     "send_goal",
+    "submit_goal",
     "watch",
 ]
 
@@ -45,6 +61,10 @@ class NoListener(RuntimeError):
 
 class StatusUnavailable(RuntimeError):
     """The status query got no usable answer; the message says why."""
+
+
+class GoalUnanswered(RuntimeError):
+    """A planner heard the goal but gave no decision (an error reply); the message says why."""
 
 
 async def _with_session(
@@ -114,11 +134,57 @@ async def send_goal(
     wall: Callable[[], float] = time.time,
     session: zenoh.Session | None = None,
 ) -> Goal:
-    """Publish a new live goal (x, y, z m world ENU) on ``P/goal``; raises :class:`NoListener`
-    or pydantic's ValidationError for a non-finite or absurd position."""
+    """Publish a new live goal (x, y, z m world ENU) on ``P/goal``, unacknowledged (prefer
+    :func:`submit_goal`); raises :class:`NoListener` or pydantic's ValidationError for a
+    non-finite or absurd position."""
     goal = Goal(position=(x, y, z), sent_s=wall(), source=source[:64])
     await _publish_once(options, keys.goal, goal, wait_s, session)
     return goal
+
+
+async def submit_goal(
+    options: SessionOptions,
+    keys: KeySpace,
+    x: float,
+    y: float,
+    z: float,
+    *,
+    sender: str = "",
+    timeout_s: float = 5.0,
+    wall: Callable[[], float] = time.time,
+    session: zenoh.Session | None = None,
+) -> GoalReply:
+    """Ask the planner to fly the live goal (x, y, z m world ENU), as ``sender``; returns its
+    answer, accepted or refused (``reason``).
+
+    Raises :class:`NoListener` when no planner answers on ``P/goal`` within ``timeout_s`` (s),
+    :class:`GoalUnanswered` for an error reply, pydantic's ValidationError for a non-finite or
+    absurd position.
+    """
+    goal = Goal(position=(x, y, z), sent_s=wall(), source=sender[:64])
+    s, own = await _with_session(options, session)
+    try:
+        querier = s.declare_querier(keys.goal, timeout=timeout_s)
+        try:
+            await _wait_queryable(querier, timeout_s)
+            if not querier.matching_status.matching:
+                raise NoListener(
+                    f"no planner answers on {keys.goal} after {timeout_s:g} s "
+                    "(is gcs start running for this mission? --mission or "
+                    "--prefix choose the key)"
+                )
+            payload = encode(goal)
+            replies = await asyncio.to_thread(lambda: list(querier.get(payload=payload)))
+        finally:
+            querier.undeclare()
+    finally:
+        await _close(s, own)
+    answer, errors = _first_answer(replies, GoalReply, "answer")
+    if answer is not None:
+        return answer
+    if not replies:
+        raise NoListener(f"no planner answered on {keys.goal} within {timeout_s:g} s")
+    raise GoalUnanswered("; ".join(errors))
 
 
 async def request_land(
@@ -155,15 +221,9 @@ async def query_status(
             querier.undeclare()
     finally:
         await _close(s, own)
-    errors: list[str] = []
-    for r in replies:
-        if r.ok is not None:
-            try:
-                return decode(r.ok.payload.to_bytes(), SwarmStatus)
-            except PayloadError as e:
-                errors.append(f"unreadable status: {e}")
-        else:
-            errors.append(r.err.payload.to_string()[:200])  # type: ignore[union-attr]
+    status, errors = _first_answer(replies, SwarmStatus, "status")
+    if status is not None:
+        return status
     if not replies:
         raise StatusUnavailable(f"no planner answered on {keys.status_query}")
     raise StatusUnavailable("; ".join(errors))
@@ -201,3 +261,19 @@ async def _wait_queryable(querier: zenoh.Querier, wait_s: float) -> None:
                 await asyncio.wait_for(matched.wait(), wait_s)
     finally:
         listener.undeclare()
+
+
+def _first_answer(
+    replies: list[zenoh.Reply], model: type[M], what: str
+) -> tuple[M | None, list[str]]:
+    """The first reply that decodes as ``model``, and why the others did not."""
+    errors: list[str] = []
+    for r in replies:
+        if r.ok is not None:
+            try:
+                return decode(r.ok.payload.to_bytes(), model), errors
+            except PayloadError as e:
+                errors.append(f"unreadable {what}: {e}")
+        else:
+            errors.append(r.err.payload.to_string()[:200])  # type: ignore[union-attr]
+    return None, errors

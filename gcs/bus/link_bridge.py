@@ -9,7 +9,11 @@ For each vehicle the bridge
 - serves ``P/vehicle/<id>/cmd``: runs the handle's command coroutine and replies with a
   :class:`~gcs.bus.schema.CommandResult` (ok, error with the vehicle's answer, timeout, rejected);
 - holds the liveliness token ``P/vehicle/<id>/alive``, so that the planner sees the vehicle
-  lost the moment this process dies or its session closes.
+  lost the moment this process dies or its session closes;
+- guards the vehicle (:mod:`gcs.bus.guard`): a stale set point is dropped, a planner that falls
+  silent gets its vehicles held then landed by the bridge itself, set points are cut to the
+  flight envelope, implausible positions are not published, and a vehicle beyond the geofence
+  is held and landed.
 
 Link events go out on ``P/events`` (mapped by :meth:`~gcs.bus.schema.EventKind.of_link`); the
 bridge itself holds ``P/link/<name>``.
@@ -25,20 +29,19 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable, Coroutine, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import zenoh
 
+from gcs.bus.guard import GuardSettings, SetpointVerdict, VehicleGuard, WatchdogAction
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace, validate_ident
+from gcs.bus.queries import invoke, reply, result, within
 from gcs.bus.schema import (
     BusEvent,
     Command,
-    CommandName,
-    CommandResult,
     CommandStatus,
     EventKind,
     PayloadError,
@@ -51,6 +54,7 @@ from gcs.bus.session import QOS_COMMAND, QOS_TELEMETRY, undeclare
 from links.base import (
     CommandError,
     CommandTimeout,
+    LandedState,
     Link,
     LinkEvent,
     VehicleHandle,
@@ -73,11 +77,13 @@ class _Vehicle:
     setpoint_sub: zenoh.Subscriber
     cmd_queryable: zenoh.Queryable
     token: zenoh.LivelinessToken
+    guard: VehicleGuard
     seq: int = 0
     last_pub: float = float("-inf")  # loop time of the last state publication, s
     pending: VehicleTelemetry | None = None  # newest snapshot not published yet
     timer: asyncio.TimerHandle | None = None
     commands: set[asyncio.Task[None]] = field(default_factory=set)
+    reported: set[str] = field(default_factory=set)  # guard events already published
 
 
 class LinkBridge:
@@ -94,6 +100,9 @@ class LinkBridge:
         on_setpoint: called with (vehicle_id, set point) after each applied set point (tracing).
         clock: times ``command_timeout_s`` (default: the loop's clock; tests drive a
             :class:`~links.clock.ManualClock`). The rate limit runs on the loop's own timers.
+        guard: set-point freshness, the planner watchdog and the flight envelope
+            (:mod:`gcs.bus.guard`); default: freshness and watchdog at 20 Hz bounds, no
+            envelope. They run on the loop's clock.
     """
 
     def __init__(
@@ -108,6 +117,7 @@ class LinkBridge:
         wall: Callable[[], float] = time.time,
         on_setpoint: SetpointObserver | None = None,
         clock: Clock | None = None,
+        guard: GuardSettings | None = None,
     ) -> None:
         if max_rate_hz <= 0:
             raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
@@ -120,6 +130,8 @@ class LinkBridge:
         self._wall = wall
         self._on_setpoint = on_setpoint
         self._clock: Clock = clock or LoopClock()
+        self.guard_settings = guard or GuardSettings.for_rate(20.0)
+        self._watchdog: asyncio.Task[None] | None = None
         self.counters = BusCounters()
         self._log = RateLimitedLog(log)
         self._inbox = Inbox(Setpoint, self.counters, self._log, f"bridge {self.name}")
@@ -146,6 +158,7 @@ class LinkBridge:
             for vid, handle in link.vehicles().items():
                 self._add_vehicle(vid, handle, link.uri)
         self._link_token = self._session.liveliness().declare_token(self.keys.link(self.name))
+        self._watchdog = self._loop.create_task(self._watch_planner())
         self._publish_event(EventKind.LINK_UP, None, f"{len(self._vehicles)} vehicle(s)")
 
     async def close(self) -> None:
@@ -155,6 +168,8 @@ class LinkBridge:
         self._closed = True
         self._publish_event(EventKind.LINK_DOWN, None, "bridge closing")
         tasks = [t for v in self._vehicles.values() for t in v.commands]
+        if self._watchdog is not None:
+            tasks.append(self._watchdog)
         for t in tasks:
             t.cancel()
         if tasks:
@@ -210,6 +225,7 @@ class LinkBridge:
                 self.keys.cmd(vid), lambda query, vid=vid: self._on_query(vid, query)
             ),
             token=s.liveliness().declare_token(self.keys.alive(vid)),
+            guard=VehicleGuard(self.guard_settings),
         )
         self._vehicles[vid] = v
         return v
@@ -229,8 +245,10 @@ class LinkBridge:
             v = self._add_vehicle(vid, handle, "late")
             if v is None:
                 return
-        v.pending = snapshot
         now = self._loop.time()
+        if not self._admit_state(v, snapshot, now):
+            return
+        v.pending = snapshot
         due = v.last_pub + self._period_s
         if now >= due:
             self._publish_state(v, now)
@@ -256,7 +274,11 @@ class LinkBridge:
         v.last_pub = now
         try:
             msg = VehicleState.from_telemetry(
-                snapshot, seq=v.seq, sent_s=self._wall(), connected=bool(v.handle.connected())
+                snapshot,
+                seq=v.seq,
+                sent_s=self._wall(),
+                connected=bool(v.handle.connected()),
+                source=self.name,
             )
         except Exception as e:  # non-finite or absurd values from the link
             self.counters.count_drop("invalid_telemetry", self.keys.state(v.vehicle_id))
@@ -268,8 +290,34 @@ class LinkBridge:
                 str(e)[:200],
             )
             return
+        v.guard.published(v.seq, now)
         v.seq += 1
         self._put(v.state_pub, encode(msg))
+
+    def _admit_state(self, v: _Vehicle, snapshot: VehicleTelemetry, now: float) -> bool:
+        """Judge a snapshot's position (plausibility, geofence) before it is published."""
+        verdict = v.guard.judge_position(snapshot.position, now)
+        if not verdict.ok:
+            self.counters.count_drop("implausible", self.keys.state(v.vehicle_id))
+            self._report(v, EventKind.IMPLAUSIBLE, f"position not believed: {verdict.reason}")
+            return False
+        v.reported.discard(EventKind.IMPLAUSIBLE.value)
+        airborne = snapshot.armed and snapshot.landed is not LandedState.ON_GROUND
+        if v.guard.beyond_fence(snapshot.position, airborne):
+            env = self.guard_settings.envelope
+            room = env.describe() if env else ""
+            self._report(v, EventKind.GEOFENCE, f"outside the geofence ({room}): holding and "
+                         "landing")
+            self._guard_command(v, WatchdogAction.LAND)
+        return True
+
+    def _report(self, v: _Vehicle, kind: EventKind, detail: str) -> None:
+        """Publish a guard event once per episode (until the condition clears)."""
+        if kind.value not in v.reported:
+            v.reported.add(kind.value)
+            self._log.warning(f"{kind.value}:{v.vehicle_id}", "bridge %s: %s: %s", self.name,
+                              v.vehicle_id, detail)
+            self._publish_event(kind, v.vehicle_id, detail)
 
     def _put(self, pub: zenoh.Publisher, payload: bytes) -> None:
         try:
@@ -297,9 +345,22 @@ class LinkBridge:
 
     def _apply_setpoint(self, vid: str, sp: Setpoint) -> None:
         v = self._vehicles.get(vid)
-        if v is None or self._closed:
+        if v is None or self._closed or self._loop is None:
             return
-        v.handle.set_velocity(np.array(sp.velocity, dtype=float))
+        now = self._loop.time()
+        verdict = v.guard.admit(sp.state_seq, now)
+        if verdict is not SetpointVerdict.APPLY:
+            self.counters.count_drop(f"setpoint_{verdict.value}", self.keys.setpoint(vid))
+            if verdict is SetpointVerdict.STALE:
+                age = v.guard.age(sp.state_seq, now) or 0.0
+                self._report(v, EventKind.STALE_SETPOINT,
+                             f"set point {age:.2f} s after its telemetry (at most "
+                             f"{self.guard_settings.max_age_s:g} s): dropped")
+            return
+        v.reported.discard(EventKind.STALE_SETPOINT.value)
+        tel = v.handle.telemetry()
+        v.handle.set_velocity(v.guard.clip(np.array(sp.velocity, dtype=float),
+                                           None if tel is None else tel.position))
         self.setpoints_applied += 1
         if self._on_setpoint is not None:
             self._on_setpoint(vid, sp)
@@ -317,10 +378,10 @@ class LinkBridge:
         except Exception:
             raw = b""
         if self._handoff is None or not self._handoff.call(self._start_command, vid, query, raw):
-            _reply(
+            reply(
                 query,
                 self.keys.cmd(vid),
-                _result(vid, CommandStatus.ERROR, detail="link bridge is shutting down"),
+                result(vid, CommandStatus.ERROR, detail="link bridge is shutting down"),
             )
 
     def _start_command(self, vid: str, query: zenoh.Query, raw: bytes) -> None:
@@ -330,14 +391,14 @@ class LinkBridge:
             cmd = decode(raw, Command)
         except PayloadError as e:
             self._inbox.reject(key, e.kind.value, str(e))
-            _reply(query, key, _result(vid, CommandStatus.REJECTED, detail=str(e)))
+            reply(query, key, result(vid, CommandStatus.REJECTED, detail=str(e)))
             return
         v = self._vehicles.get(vid)
         if v is None or self._closed:
-            _reply(
+            reply(
                 query,
                 key,
-                _result(
+                result(
                     vid,
                     CommandStatus.ERROR,
                     command=cmd.command.value,
@@ -346,6 +407,8 @@ class LinkBridge:
                 ),
             )
             return
+        v.guard.command()
+        v.reported.discard(EventKind.PLANNER_SILENT.value)
         task = asyncio.get_running_loop().create_task(self._run_command(v, cmd, query))
         v.commands.add(task)
         task.add_done_callback(v.commands.discard)
@@ -353,7 +416,7 @@ class LinkBridge:
     async def _run_command(self, v: _Vehicle, cmd: Command, query: zenoh.Query) -> None:
         status, detail = CommandStatus.OK, ""
         try:
-            await _within(self._clock, self._command_timeout_s, _invoke(v.handle, cmd))
+            await within(self._clock, self._command_timeout_s, invoke(v.handle, cmd))
         except CommandTimeout as e:
             status, detail = CommandStatus.TIMEOUT, e.result
         except CommandError as e:
@@ -368,10 +431,10 @@ class LinkBridge:
             status, detail = CommandStatus.ERROR, f"link failure: {type(e).__name__}: {e}"
         finally:
             self.commands_served += 1
-            _reply(
+            reply(
                 query,
                 self.keys.cmd(v.vehicle_id),
-                _result(
+                result(
                     v.vehicle_id,
                     status,
                     command=cmd.command.value,
@@ -379,6 +442,42 @@ class LinkBridge:
                     detail=detail,
                 ),
             )
+
+    # the planner watchdog (loop thread)
+
+    async def _watch_planner(self) -> None:
+        """Hold, then land, the vehicles of a planner that stopped sending set points."""
+        assert self._loop is not None
+        step = min(0.1, self.guard_settings.hold_after_s / 4)
+        while not self._closed:
+            now = self._loop.time()
+            for v in self._vehicles.values():
+                tel = v.handle.telemetry()
+                action = v.guard.tick(now, tel is not None and tel.armed)
+                if action is WatchdogAction.HOLD:
+                    self._report(v, EventKind.PLANNER_SILENT,
+                                 f"no fresh set point for {self.guard_settings.hold_after_s:g} "
+                                 f"s: holding, landing in {self.guard_settings.land_after_s:g} s")
+                if action is not WatchdogAction.NONE:
+                    self._guard_command(v, action)
+            await asyncio.sleep(step)
+
+    def _guard_command(self, v: _Vehicle, action: WatchdogAction) -> None:
+        """The bridge's own hold or land (hold first: it stops the vehicle at once)."""
+        async def run() -> None:
+            if action is WatchdogAction.HOLD or action is WatchdogAction.LAND:
+                with contextlib.suppress(Exception):
+                    await within(self._clock, self._command_timeout_s, v.handle.hold())
+            if action is WatchdogAction.LAND:
+                try:
+                    await within(self._clock, self._command_timeout_s, v.handle.land())
+                except Exception as e:  # the planner may still land it; say why this failed
+                    self._log.warning(f"guard-land:{v.vehicle_id}", "bridge %s: landing %s "
+                                      "failed: %r", self.name, v.vehicle_id, e)
+
+        task = asyncio.get_running_loop().create_task(run())
+        v.commands.add(task)
+        task.add_done_callback(v.commands.discard)
 
     # events (loop thread)
 
@@ -407,68 +506,3 @@ class LinkBridge:
             self.counters.count_drop("invalid_event")
             return
         self._put(self._events_pub, encode(ev))
-
-
-async def _invoke(handle: VehicleHandle, cmd: Command) -> None:
-    name = cmd.command
-    if name is CommandName.ARM:
-        await handle.arm()
-    elif name is CommandName.DISARM:
-        await handle.disarm()
-    elif name is CommandName.TAKEOFF:
-        await handle.takeoff(float(cmd.altitude_m))  # type: ignore[arg-type]
-    elif name is CommandName.START_VELOCITY_CONTROL:
-        await handle.start_velocity_control()
-    elif name is CommandName.HOLD:
-        await handle.hold()
-    elif name is CommandName.LAND:
-        await handle.land()
-    elif name is CommandName.EMERGENCY_STOP:
-        await handle.emergency_stop()
-
-
-async def _within(clock: Clock, timeout_s: float, coro: Coroutine[Any, Any, None]) -> None:
-    """``asyncio.wait_for`` on an injected clock: await ``coro``; once ``timeout_s`` has passed
-    on ``clock``, cancel it and raise TimeoutError."""
-    work = asyncio.ensure_future(coro)
-    deadline = asyncio.ensure_future(clock.sleep_until(clock.now() + timeout_s))
-    timed_out = False
-    try:
-        await asyncio.wait((work, deadline), return_when=asyncio.FIRST_COMPLETED)
-        timed_out = not work.done()
-    finally:  # also when this task is cancelled: nothing is left running
-        deadline.cancel()
-        if not work.done():
-            work.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await work
-    if timed_out:
-        raise TimeoutError
-    work.result()
-
-
-def _result(
-    vid: str,
-    status: CommandStatus,
-    *,
-    command: str = "unknown",
-    request_id: str = "",
-    detail: str = "",
-) -> CommandResult:
-    return CommandResult(
-        vehicle_id=vid,
-        command=command[:64],
-        request_id=request_id[:64],
-        status=status,
-        detail=detail[:1024],
-    )
-
-
-def _reply(query: zenoh.Query, key: str, result: CommandResult) -> None:
-    try:
-        query.reply(key, encode(result), encoding=zenoh.Encoding.APPLICATION_JSON)
-    except Exception as e:  # the querier gave up (timeout) or the session closed
-        log.debug("command reply on %s not sent: %s", key, e)
-    finally:
-        with contextlib.suppress(Exception):
-            query.drop()

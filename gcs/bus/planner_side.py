@@ -5,8 +5,9 @@
   :class:`~gcs.mission.status.MissionStatus` and sends its wire form,
   :class:`~gcs.bus.schema.SwarmStatus`.
 - :class:`MessageSubscriber` delivers each valid message of one type, in order, to a callback on
-  the loop; the callback may be a coroutine function. :func:`goal_subscriber` and
-  :func:`land_subscriber` build the two the planner needs.
+  the loop; the callback may be a coroutine function. :func:`land_subscriber` builds the one for
+  land requests; live goals have their own acknowledged service
+  (:class:`gcs.bus.goals.GoalService`).
 - :class:`EventPublisher` publishes :class:`~gcs.bus.schema.BusEvent` (failsafes, vehicle lost).
 - :class:`PlannerBus` bundles these with a :class:`~gcs.bus.remote.BusFleet` for the service;
   it is where the supervisor's :class:`~gcs.mission.status.MissionEvent` becomes a wire event.
@@ -15,7 +16,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import inspect
 import logging
 import time
@@ -24,14 +24,15 @@ from typing import Generic, TypeVar
 
 import zenoh
 
+from gcs.bus.goals import GoalCallback, GoalService
 from gcs.bus.handoff import BusCounters, Inbox, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace
+from gcs.bus.queries import drop_query, reply_err
 from gcs.bus.remote import BusFleet
 from gcs.bus.schema import (
     BusEvent,
     BusMessage,
     EventKind,
-    Goal,
     LandRequest,
     SwarmStatus,
     encode,
@@ -44,7 +45,6 @@ __all__ = [
     "MessageSubscriber",
     "PlannerBus",
     "StatusService",
-    "goal_subscriber",
     "land_subscriber",
 ]
 
@@ -124,30 +124,30 @@ class StatusService:
         # Any payload or parameters are ignored: the answer is always the current status.
         self.counters.count_received()
         if self._handoff is None or not self._handoff.call(self._answer, query):
-            _reply_err(query, "planner is shutting down")
+            reply_err(query, "planner is shutting down")
 
     def _answer(self, query: zenoh.Query) -> None:
         try:
             status = self._provider() if self._provider is not None else self.latest
         except Exception as e:
             self.counters.count_drop("handler_error")
-            _reply_err(query, f"status provider failed: {type(e).__name__}: {e}")
+            reply_err(query, f"status provider failed: {type(e).__name__}: {e}")
             return
         if status is None:
-            _reply_err(query, "no status yet")
+            reply_err(query, "no status yet")
             return
         try:
             payload = encode(self.wire(status))
         except Exception as e:
             self.counters.count_drop("invalid_status")
-            _reply_err(query, f"status cannot be sent: {str(e)[:200]}")
+            reply_err(query, f"status cannot be sent: {str(e)[:200]}")
             return
         try:
             query.reply(self.keys.status_query, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as e:
             log.debug("status reply not sent: %s", e)
         finally:
-            _drop(query)
+            drop_query(query)
 
 
 class MessageSubscriber(Generic[M]):
@@ -222,12 +222,6 @@ class MessageSubscriber(Generic[M]):
         self._log.warning("handler", "subscriber %s: handler raised %r", self.key, e)
 
 
-def goal_subscriber(
-    session: zenoh.Session, keys: KeySpace, callback: Callable[[Goal], Awaitable[None] | None]
-) -> MessageSubscriber[Goal]:
-    return MessageSubscriber(session, keys.goal, Goal, callback)
-
-
 def land_subscriber(
     session: zenoh.Session,
     keys: KeySpace,
@@ -284,7 +278,10 @@ class PlannerBus:
 
     Args:
         vehicle_ids: the mission's vehicles (one :class:`BusVehicleHandle` each in ``fleet``).
-        on_goal / on_land: called on the loop for each goal / land request (may be async).
+        on_goal: called on the loop for each live goal (may be async): it returns to accept
+            the goal and raises ValueError(reason) to refuse it; a query on ``P/goal`` gets the
+            answer (:class:`~gcs.bus.goals.GoalService`).
+        on_land: called on the loop for each land request (may be async).
         status_provider: answers status queries with the current :class:`MissionStatus`;
             default: the last published status.
         loss_timeout_s, command_timeout_s, monotonic: passed to :class:`BusFleet`.
@@ -297,7 +294,7 @@ class PlannerBus:
         keys: KeySpace,
         vehicle_ids: Iterable[str],
         *,
-        on_goal: Callable[[Goal], Awaitable[None] | None],
+        on_goal: GoalCallback,
         on_land: Callable[[LandRequest], Awaitable[None] | None],
         status_provider: StatusProvider | None = None,
         loss_timeout_s: float = 1.0,
@@ -315,7 +312,7 @@ class PlannerBus:
             wall=wall,
         )
         self.status = StatusService(session, keys, status_provider, wall=wall)
-        self.goals = goal_subscriber(session, keys, on_goal)
+        self.goals = GoalService(session, keys, on_goal, wall=wall)
         self.land = land_subscriber(session, keys, on_land)
         self.events = EventPublisher(session, keys, wall=wall)
         self._parts = (self.fleet, self.status, self.goals, self.land, self.events)
@@ -357,17 +354,3 @@ class PlannerBus:
 
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
-
-
-def _reply_err(query: zenoh.Query, message: str) -> None:
-    try:
-        query.reply_err(message.encode())
-    except Exception as e:
-        log.debug("error reply not sent: %s", e)
-    finally:
-        _drop(query)
-
-
-def _drop(query: zenoh.Query) -> None:
-    with contextlib.suppress(Exception):
-        query.drop()

@@ -10,6 +10,10 @@ so the supervisor cannot tell it from a link's own handle:
 - ``connected()`` is true while the bridge's token for the vehicle is alive, the newest sample is
   younger than ``loss_timeout_s`` and the link itself reports the vehicle connected; when a
   bridge process dies, its tokens vanish and its vehicles turn disconnected at once;
+- states are believed only as the continuation of the stream of the bridge serving the vehicle
+  (:mod:`gcs.bus.trust`): a state from another source, or out of its sequence, is dropped,
+  counted and reported (a ``state_conflict`` event on ``P/events``), and never makes the vehicle
+  lost; a ``connected: false`` claim counts only once it stood uncontradicted;
 - ``set_velocity`` publishes a :class:`~gcs.bus.schema.Setpoint` (never blocks, never raises);
 - commands send a zenoh query to ``P/vehicle/<id>/cmd`` and raise
   :class:`~links.base.CommandError` / :class:`~links.base.CommandTimeout` from the reply.
@@ -31,10 +35,12 @@ import zenoh
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace, validate_ident
 from gcs.bus.schema import (
+    BusEvent,
     Command,
     CommandName,
     CommandResult,
     CommandStatus,
+    EventKind,
     PayloadError,
     Setpoint,
     VehicleState,
@@ -42,6 +48,7 @@ from gcs.bus.schema import (
     encode,
 )
 from gcs.bus.session import QOS_COMMAND, QOS_SETPOINT, Undeclarable, undeclare
+from gcs.bus.trust import Conflict, StateStreams, StateVerdict, TrustSettings
 from links.base import CommandError, CommandTimeout, VehicleHandle, VehicleTelemetry
 
 __all__ = ["BusFleet", "BusVehicleHandle"]
@@ -50,6 +57,7 @@ log = logging.getLogger(__name__)
 
 StateCallback = Callable[[VehicleTelemetry], None]
 LivelinessCallback = Callable[[str, bool], None]  # (vehicle_id, alive)
+ConflictCallback = Callable[[Conflict], None]
 
 
 class BusVehicleHandle(VehicleHandle):
@@ -78,11 +86,21 @@ class BusVehicleHandle(VehicleHandle):
         """A bridge serving this vehicle holds its liveliness token."""
         return self._alive_tokens > 0
 
+    @property
+    def states_dropped(self) -> dict[str, int]:
+        """States of this vehicle not believed so far, by reason (:mod:`gcs.bus.trust`)."""
+        return self._fleet.streams.dropped(self.vehicle_id)
+
     def connected(self) -> bool:
         t, s = self._telemetry, self._state
-        if not self.alive or t is None or s is None or not s.connected:
+        if not self.alive or t is None or s is None:
             return False
-        return self._fleet.monotonic() - t.received_s <= self._fleet.loss_timeout_s
+        fleet = self._fleet
+        now = fleet.monotonic()
+        if now - t.received_s > fleet.loss_timeout_s:
+            return False
+        # The link's own "lost", once believed (gcs.bus.trust): not a claim raced into the stream.
+        return not fleet.streams.claims_down(self.vehicle_id, now)
 
     def set_velocity(self, velocity_enu: np.ndarray) -> None:
         """Publish one set point, (3,) m/s world ENU. Invalid values are counted and dropped."""
@@ -150,6 +168,7 @@ class BusFleet:
             the bridge's own ``command_timeout_s`` for the bridge's timeout answer to arrive.
         monotonic: local monotonic clock, s (arrival stamps, freshness).
         wall: wall clock, UNIX s (``sent_s`` of set points and commands).
+        trust: how states are bound to their bridge's stream (:mod:`gcs.bus.trust`).
     """
 
     def __init__(
@@ -162,10 +181,12 @@ class BusFleet:
         command_timeout_s: float = 35.0,
         monotonic: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
+        trust: TrustSettings | None = None,
     ) -> None:
         self._session = session
         self.keys = keys
         self.loss_timeout_s = loss_timeout_s
+        self.streams = StateStreams(loss_timeout_s, trust)
         self.command_timeout_s = command_timeout_s
         self.monotonic = monotonic
         self.wall = wall
@@ -178,6 +199,8 @@ class BusFleet:
             self.handles[vid] = BusVehicleHandle(self, vid)
         self._state_callbacks: list[StateCallback] = []
         self._liveliness_callbacks: list[LivelinessCallback] = []
+        self._conflict_callbacks: list[ConflictCallback] = []
+        self._events_pub: zenoh.Publisher | None = None
         self._token_lock = threading.Lock()
         self._handoff: LoopHandoff | None = None
         self._slots: LatestSlots[str, VehicleTelemetry] | None = None
@@ -192,6 +215,11 @@ class BusFleet:
         """Call ``callback(vehicle_id, alive)`` on the loop when a bridge's token comes or goes."""
         self._liveliness_callbacks.append(callback)
 
+    def on_conflict(self, callback: ConflictCallback) -> None:
+        """Call ``callback`` on the loop with each state conflict report (at most one per
+        vehicle per ``trust.report_every_s``), as it goes out on ``P/events``."""
+        self._conflict_callbacks.append(callback)
+
     def vehicles(self) -> dict[str, VehicleHandle]:
         return dict(self.handles)
 
@@ -203,6 +231,8 @@ class BusFleet:
         for h in self.handles.values():
             h._setpoint_pub = QOS_SETPOINT.publisher(s, self.keys.setpoint(h.vehicle_id))
             self._entities.append(h._setpoint_pub)
+        self._events_pub = QOS_COMMAND.publisher(s, self.keys.events)
+        self._entities.append(self._events_pub)
         self._entities.append(s.declare_subscriber(self.keys.all_states, self._on_state_sample))
         self._entities.append(
             s.liveliness().declare_subscriber(
@@ -217,6 +247,7 @@ class BusFleet:
         self._entities.clear()
         for h in self.handles.values():
             h._setpoint_pub = None
+        self._events_pub = None
 
     async def __aenter__(self) -> BusFleet:
         await self.start()
@@ -241,10 +272,24 @@ class BusFleet:
             if h is None:
                 self._inbox.reject(key, "unknown_vehicle", f"{vid!r} is not in this mission")
                 return
-            t = msg.to_telemetry(self.monotonic())
-            h._state, h._telemetry = msg, t
-            if self._slots is not None and self._state_callbacks:
-                self._slots.put(vid, t)
+            now = self.monotonic()
+            verdict = self.streams.judge(vid, msg.source, msg.seq, msg.connected, now)
+            if verdict is StateVerdict.ACCEPT:
+                t = msg.to_telemetry(now)
+                h._state, h._telemetry = msg, t
+                if self._slots is not None and self._state_callbacks:
+                    self._slots.put(vid, t)
+            else:
+                bound = self.streams.bound_source(vid)
+                self._inbox.reject(
+                    key,
+                    verdict.value,
+                    f"state from {msg.source!r} seq {msg.seq} dropped: {vid} is served by "
+                    f"{bound!r}",
+                )
+            conflict = self.streams.report_due(vid, now)
+            if conflict is not None and self._handoff is not None:
+                self._handoff.call(self._report_conflict, conflict)
         except Exception as e:
             self.counters.count_drop("internal")
             self.log.warning("state-cb", "fleet: state callback: %r", e)
@@ -261,6 +306,8 @@ class BusFleet:
                 else:
                     h._alive_tokens = max(0, h._alive_tokens - 1)
                 alive = h._alive_tokens > 0
+                if not alive:  # the bridge closed or died: a new one's stream will be believed
+                    self.streams.unbind(h.vehicle_id)
             if self._handoff is not None and self._liveliness_callbacks:
                 self._handoff.call(self._deliver_liveliness, h.vehicle_id, alive)
         except Exception as e:
@@ -283,6 +330,33 @@ class BusFleet:
     def _consumer_error(self, e: BaseException) -> None:
         self.counters.count_drop("handler_error")
         self.log.warning("consumer", "fleet: callback raised %r", e)
+
+    def _report_conflict(self, c: Conflict) -> None:
+        """Publish one ``state_conflict`` event and tell the callbacks (on the loop)."""
+        detail = (
+            f"{c.dropped} state(s) dropped ({c.reason.value}, latest from {c.source!r}): "
+            f"{c.vehicle_id} is served by {c.bound!r}"
+        )
+        pub = self._events_pub
+        if pub is not None:
+            try:
+                ev = BusEvent(
+                    event=EventKind.STATE_CONFLICT,
+                    vehicle_id=c.vehicle_id,
+                    detail=detail[:1024],
+                    source="planner",
+                    sent_s=self.wall(),
+                )
+                pub.put(encode(ev))
+                self.counters.count_published()
+            except Exception as e:
+                self.counters.count_publish_error()
+                self.log.warning("conflict-put", "fleet: conflict event not sent: %s", e)
+        for cb in self._conflict_callbacks:
+            try:
+                cb(c)
+            except Exception as e:
+                self._consumer_error(e)
 
     # commands
 

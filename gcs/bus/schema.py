@@ -55,6 +55,7 @@ __all__ = [
     "CommandStatus",
     "EventKind",
     "Goal",
+    "GoalReply",
     "LandRequest",
     "PayloadError",
     "PayloadErrorKind",
@@ -131,6 +132,13 @@ class EventKind(str, enum.Enum):
     FAILSAFE = "failsafe"
     LINK_UP = "link_up"
     LINK_DOWN = "link_down"
+    # The link side's guard (gcs.bus.guard): what it refused or did on its own.
+    STALE_SETPOINT = "stale_setpoint"
+    PLANNER_SILENT = "planner_silent"
+    IMPLAUSIBLE = "implausible"
+    GEOFENCE = "geofence"
+    # The planner side (gcs.bus.trust): states of a vehicle that contradict its bridge's stream.
+    STATE_CONFLICT = "state_conflict"
 
     @classmethod
     def of_link(cls, event: LinkEvent) -> EventKind:
@@ -180,14 +188,18 @@ class VehicleState(BusMessage):
 
     Every telemetry field is carried under its own name, except ``received_s``: each receiver
     stamps its own arrival time (:meth:`to_telemetry`). The bus adds ``seq`` (this vehicle's
-    publications by its bridge), ``sent_s`` and ``connected`` (the link's own view: heard within
-    its link-loss timeout). The field types below carry the wire's bounds; the conversions are
+    publications by its bridge), ``sent_s``, ``connected`` (the link's own view: heard within
+    its link-loss timeout) and ``source`` (the bridge's name; a minor revision of version 1,
+    "" from older bridges): the planner believes one bridge's numbered stream per vehicle
+    (:mod:`gcs.bus.trust`). The field types below carry the wire's bounds; the conversions are
     derived from the telemetry type's fields, so a field added there is carried once it is
     declared here (a test checks that none is missing).
     """
 
     TYPE: ClassVar[str] = "vehicle_state"
-    BUS_FIELDS: ClassVar[frozenset[str]] = frozenset({"v", "type", "seq", "sent_s", "connected"})
+    BUS_FIELDS: ClassVar[frozenset[str]] = frozenset(
+        {"v", "type", "seq", "sent_s", "connected", "source"}
+    )
     type: Literal["vehicle_state"] = "vehicle_state"
     vehicle_id: Ident
     seq: Seq
@@ -203,19 +215,20 @@ class VehicleState(BusMessage):
     link_quality: Fraction = 1.0
     autopilot: Name = "unknown"
     connected: bool = True
+    source: Name = ""
 
     @classmethod
     def from_telemetry(
-        cls, t: VehicleTelemetry, *, seq: int, sent_s: float, connected: bool
+        cls, t: VehicleTelemetry, *, seq: int, sent_s: float, connected: bool, source: str = ""
     ) -> VehicleState:
-        """The wire form of ``t``; ``sent_s`` UNIX time, s.
+        """The wire form of ``t``; ``sent_s`` UNIX time, s; ``source`` the bridge's name.
 
         Raises pydantic's ValidationError if the snapshot holds non-finite or absurd values.
         """
         values = {name: getattr(t, name) for name in _CARRIED}
         for name, to_wire in _TO_WIRE.items():
             values[name] = to_wire(values[name])
-        return cls(**values, seq=seq, sent_s=sent_s, connected=connected)
+        return cls(**values, seq=seq, sent_s=sent_s, connected=connected, source=source[:64])
 
     def to_telemetry(self, received_s: float) -> VehicleTelemetry:
         """The snapshot back; ``received_s``: the receiver's monotonic clock at arrival, s."""
@@ -260,8 +273,10 @@ _FROM_WIRE: dict[str, Callable[[Any], object]] = {"position": _array, "velocity"
 class Setpoint(BusMessage):
     """``P/vehicle/<id>/setpoint``: velocity set point, m/s world ENU.
 
-    ``state_seq`` / ``state_stamp_s`` name the state sample the set point was computed from (for
-    tracing the telemetry-to-set-point path); None when unknown.
+    ``sent_s`` is when it was computed (the planner's UNIX time); ``state_seq`` /
+    ``state_stamp_s`` name the newest state sample of the vehicle the planner had then. The link
+    side flies a set point only if the sample it names went out from that link at most
+    ``max_age_s`` ago (:mod:`gcs.bus.guard`): a set point without ``state_seq`` is never flown.
     """
 
     TYPE: ClassVar[str] = "setpoint"
@@ -315,8 +330,9 @@ class SwarmStatus(BusMessage):
     ``min_separation_m`` (now) and ``lowest_separation_m`` (over the run) m, None before they can
     be computed; ``vehicles_connected`` / ``vehicles_active`` (flying in the formation) /
     ``vehicles_lost``; ``detail`` is the status message; ``sent_s`` UNIX time, s.
-    ``goals_total``, ``vehicles_active`` and ``lowest_separation_m`` were added in a minor
-    revision of version 1: older publishers leave them out.
+    ``goal_source`` is "" for a goal of the mission file, else the live goal's sender.
+    ``goals_total``, ``vehicles_active``, ``lowest_separation_m`` and ``goal_source`` were added
+    in minor revisions of version 1: older publishers leave them out.
     """
 
     TYPE: ClassVar[str] = "swarm_status"
@@ -336,6 +352,7 @@ class SwarmStatus(BusMessage):
     vehicles_active: Idents = ()
     vehicles_lost: Idents = ()
     detail: Text = ""
+    goal_source: Name = ""
     sent_s: Seconds
 
     @classmethod
@@ -360,6 +377,7 @@ class SwarmStatus(BusMessage):
             vehicles_active=tuple(status.active),
             vehicles_lost=tuple(status.lost),
             detail=status.message[:1024],
+            goal_source=status.goal_source[:64],
             sent_s=sent_s,
         )
 
@@ -389,6 +407,7 @@ class SwarmStatus(BusMessage):
             lowest_separation_m=self.lowest_separation_m,
             allocation=dict(self.allocation),
             message=self.detail,
+            goal_source=self.goal_source,
         )
 
 
@@ -397,13 +416,30 @@ def _metres(x: float | None) -> float | None:
 
 
 class Goal(BusMessage):
-    """``P/goal``: a new live goal, m world ENU."""
+    """``P/goal``: a new live goal, m world ENU, as the payload of a query (acknowledged by a
+    :class:`GoalReply`) or of a put (not acknowledged). ``source`` is the sender's name
+    (``gcs goal --sender``, default ``user@host``), recorded by the planner."""
 
     TYPE: ClassVar[str] = "goal"
     type: Literal["goal"] = "goal"
     position: Position
     sent_s: Seconds
     source: Name = ""
+
+
+class GoalReply(BusMessage):
+    """The planner's answer to a ``P/goal`` query: the goal ``accepted`` (flown from the next
+    control step) or refused, and why (``reason``, one line: the check of a mission goal it
+    failed). ``position`` and ``source`` repeat the goal; ``received_s`` is the planner's UNIX
+    time when it decided."""
+
+    TYPE: ClassVar[str] = "goal_reply"
+    type: Literal["goal_reply"] = "goal_reply"
+    accepted: bool
+    reason: Text = ""
+    position: Position
+    source: Name = ""
+    received_s: Seconds
 
 
 class LandRequest(BusMessage):
@@ -437,6 +473,7 @@ MESSAGE_TYPES: dict[str, type[BusMessage]] = {
         CommandResult,
         SwarmStatus,
         Goal,
+        GoalReply,
         LandRequest,
         BusEvent,
     )

@@ -8,6 +8,10 @@ Three ways to reach the bus (the CLI maps ``--zenoh-config``, ``--connect``, ``-
 (c) ``connect`` / ``listen`` endpoints (``tcp/HOST:7447``, ``tls/HOST:7447``), added to those of the
     file if there is one.
 
+On the command line (:mod:`gcs.cli.commands.live`), ``gcs start`` without any of these listens on
+:data:`LOCAL_ENDPOINT` (loopback only) and the other commands connect to it, so that local tools
+find a running mission with no flags and nothing is reachable from another host unless asked.
+
 Multicast scouting is always off unless the configuration file sets
 ``scouting/multicast/enabled`` itself: a swarm bus should not join whatever zenoh network happens
 to share the LAN.
@@ -26,10 +30,13 @@ from typing import Protocol
 import zenoh
 
 __all__ = [
+    "DEFAULT_PORT",
+    "LOCAL_ENDPOINT",
     "QOS_COMMAND",
     "QOS_SETPOINT",
     "QOS_TELEMETRY",
     "BusConfigError",
+    "EndpointInUse",
     "Qos",
     "SessionOptions",
     "Undeclarable",
@@ -45,9 +52,32 @@ log = logging.getLogger(__name__)
 
 _MODES = ("peer", "client", "router")
 
+DEFAULT_PORT = 7447  # zenoh's own default port
+# Where `gcs start` listens and the other commands connect when given no bus option: loopback,
+# so that nothing outside this host reaches the bus unless `--listen` says so.
+LOCAL_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
 
 class BusConfigError(ValueError):
     """The bus configuration could not be built; the message names the file or option."""
+
+
+class EndpointInUse(BusConfigError):
+    """A listen endpoint is taken (another process is bound to the port). ``endpoint`` names it."""
+
+    def __init__(self, endpoint: str) -> None:
+        super().__init__(f"{endpoint} is already in use (another gcs start?)")
+        self.endpoint = endpoint
+
+
+# How the transports word a port that is taken (Linux, macOS, Windows).
+_IN_USE = (
+    "address already in use",
+    "address in use",
+    "os error 98",
+    "os error 48",
+    "os error 10048",
+)
 
 
 @dataclass(frozen=True)
@@ -127,12 +157,36 @@ def build_config(options: SessionOptions) -> zenoh.Config:
 
 
 def open_session(options: SessionOptions | None = None) -> zenoh.Session:
-    """Open a session (blocking while zenoh connects). The caller closes it."""
-    cfg = build_config(options or SessionOptions())
+    """Open a session (blocking while zenoh connects). The caller closes it.
+
+    Raises:
+        EndpointInUse: a listen endpoint's port is taken.
+        BusConfigError: anything else (the message says what; a client that cannot reach its
+            endpoint names it).
+    """
+    options = options or SessionOptions()
+    cfg = build_config(options)
     try:
         return zenoh.open(cfg)
     except Exception as e:
-        raise BusConfigError(f"cannot open zenoh session: {e}") from None
+        text = str(e)
+        if any(m in text.lower() for m in _IN_USE):
+            raise EndpointInUse(_bound_endpoint(text, cfg)) from None
+        if options.mode == "client" and options.connect and "unable to connect" in text.lower():
+            raise BusConfigError(
+                f"cannot reach {', '.join(options.connect)}: nothing answers there "
+                "(is gcs start running and listening on it?)"
+            ) from None
+        raise BusConfigError(f"cannot open zenoh session: {text}") from None
+
+
+def _bound_endpoint(text: str, cfg: zenoh.Config) -> str:
+    """The endpoint a bind error is about: the one its message names, else the only one."""
+    eps = _endpoints(cfg, "listen/endpoints")
+    for ep in eps:
+        if ep in text:
+            return ep
+    return eps[0] if len(eps) == 1 else "a listen endpoint"
 
 
 async def open_session_async(options: SessionOptions | None = None) -> zenoh.Session:

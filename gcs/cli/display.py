@@ -14,7 +14,7 @@ from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedCo
 from rich.table import Table
 
 if TYPE_CHECKING:
-    from gcs.mission.status import MissionEvent, MissionStatus, MissionSummary
+    from gcs.mission.status import LiveGoal, MissionEvent, MissionStatus, MissionSummary
 
 __all__ = ["LiveStatus", "SimProgress", "print_summary"]
 
@@ -71,12 +71,49 @@ class SimProgress:
             self._progress.stop()
 
 
+def _live_goal_line(g: LiveGoal) -> str:
+    """One live goal of the summary: who, where, when, and what became of it."""
+    when = time.strftime("%H:%M:%S", time.localtime(g.received_s))
+    where = "[" + ", ".join(f"{v:g}" for v in g.position) + "]"
+    text = f"{g.number}. {where} from {g.sender or '-'} at {when}: "
+    if not g.accepted:
+        return text + f"refused: {g.reason}"
+    text += f"accepted, {g.outcome.value}"
+    if g.replaced:
+        text += f" (replaced {g.replaced})"
+    return text
+
+
+def _goals_line(summary: MissionSummary) -> str:
+    text = f"{summary.goals_reached}/{summary.goals_total} of the mission's"
+    if summary.mission_goals_skipped:
+        text += f", {summary.mission_goals_skipped} replaced by live goals (not flown)"
+    return text
+
+
 def print_summary(summary: MissionSummary) -> None:
-    """The mission summary as a two-column table; ``vehicles_final`` as a landed count."""
+    """The mission summary as a two-column table; ``vehicles_final`` as a landed count, the
+    mission's goals apart from the live goals, one line per live goal."""
     table = Table(title="mission summary", show_header=False)
     table.add_column("figure", style="bold")
     table.add_column("value")
     for k, v in summary.as_dict().items():
+        if k in ("goals_total", "mission_goals_skipped"):
+            continue  # in goals_reached's line
+        if k == "goals_reached":
+            table.add_row(k, _goals_line(summary))
+            continue
+        if k == "outcome":
+            table.add_row(k, str(v), style=None if summary.completed else "bold yellow")
+            continue
+        if k == "live_goals":
+            lines = [_live_goal_line(g) for g in summary.live_goals]
+            table.add_row(k, "\n".join(lines) if lines else "none")
+            continue
+        if k == "interrupted":
+            if v:
+                table.add_row(k, "yes: Ctrl-C; every vehicle was told to land", style="bold red")
+            continue
         if k == "vehicles_final" and isinstance(v, dict):
             down = [vid for vid, f in v.items()
                     if f.get("armed") is False and f.get("landed") == "on_ground"]
@@ -134,7 +171,13 @@ class LiveStatus:
             return table
         goal = "-" if st.goal is None else "(" + ", ".join(f"{v:.1f}" for v in st.goal) + ")"
         table.add_row("phase", _name(st.phase))
-        table.add_row("goal", f"{min(st.goal_index + 1, st.goals_total)}/{st.goals_total} {goal}")
+        if st.goal_source:  # a live goal: say who sent it, never count it as the mission's
+            table.add_row("goal", f"live, from {st.goal_source} {goal} (mission goals passed: "
+                                  f"{min(st.goal_index, st.goals_total)}/{st.goals_total})",
+                          style="yellow")
+        else:
+            table.add_row("goal",
+                          f"{min(st.goal_index + 1, st.goals_total)}/{st.goals_total} {goal}")
         table.add_row("vehicles", f"{len(st.connected)}/{self.vehicles} connected, "
                                   f"{len(st.active)} in formation"
                                   + (f", lost: {', '.join(st.lost)}" if st.lost else ""))

@@ -21,14 +21,26 @@ __all__ = ["COMMANDS"]
 Subparsers = argparse._SubParsersAction
 
 
-def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("zenoh bus (default: one process, in-process session)")
+# gcs.bus.session.LOCAL_ENDPOINT, spelled out here because this module may not import zenoh (a
+# test checks that the two agree).
+LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def _add_bus_arguments(p: argparse.ArgumentParser, listens: bool = False) -> None:
+    """The bus options; ``listens``: the command listens (``gcs start``) rather than connects
+    when none is given."""
+    default = (f"listen on {LOCAL_ENDPOINT} (this host only)" if listens
+               else f"connect to {LOCAL_ENDPOINT}")
+    g = p.add_argument_group(f"zenoh bus (default: {default})")
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 configuration file")
     g.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
     g.add_argument("--prefix", help="bus key prefix (default swarm/<mission name>)")
+    if listens:
+        g.add_argument("--no-listen", action="store_true",
+                       help="no bus endpoint at all: the bus stays inside this process")
 
 
 def _start(args: argparse.Namespace) -> int:
@@ -50,7 +62,7 @@ def _register_start(sub: Subparsers, name: str) -> None:
                    help="plan over the bus only; the links run in `gcs link` processes")
     p.add_argument("--quiet", "-q", action="store_true")
     p.add_argument("--verbose", "-v", action="store_true", help="log every event")
-    _add_bus_arguments(p)
+    _add_bus_arguments(p, listens=True)
     p.set_defaults(func=_start)
 
 
@@ -96,6 +108,11 @@ def _register_link(sub: Subparsers, name: str) -> None:
     p.add_argument("--mission-name", default="default", help="bus prefix swarm/<name> "
                                                              "when there is no --mission")
     p.add_argument("--name", help="this link process's name on the bus")
+    p.add_argument("--arena", metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help="the room's corners in m, ENU (without --mission): set points are kept "
+                        "inside it and a vehicle beyond it is landed")
+    p.add_argument("--v-max", type=float, metavar="M/S",
+                   help="set-point speed limit (without --mission; default 0.5)")
     p.add_argument("--sim", action="store_true", help="serve simulated vehicles instead")
     p.add_argument("--verbose", "-v", action="store_true")
     _add_bus_arguments(p)
@@ -147,9 +164,14 @@ def _register_watch(sub: Subparsers, name: str) -> None:
 
 
 def _register_goal(sub: Subparsers, name: str) -> None:
-    p = _client_parser(sub, name, "send a new live goal (x y z, m, world ENU)")
+    p = _client_parser(sub, name, "send a new live goal (x y z, m, world ENU); the planner "
+                                  "checks it as it checked the mission's goals and answers "
+                                  "accepted (exit 0) or refused with the reason (exit 2)")
     for axis in ("x", "y", "z"):
         p.add_argument(axis, type=float)
+    p.add_argument("--sender", metavar="NAME",
+                   help="who sends the goal, as the planner records it in the summary "
+                        "(default: user@host)")
     p.set_defaults(func=_goal)
 
 
@@ -163,6 +185,52 @@ def _register_status(sub: Subparsers, name: str) -> None:
     p.set_defaults(func=_status)
 
 
+def _impair(args: argparse.Namespace) -> int:
+    # Imported on use (see the module docstring): the proxy and its asyncio endpoints.
+    from gcs.cli.commands import impair
+
+    return impair.run(args)
+
+
+def _impair_arguments(p: argparse.ArgumentParser) -> None:
+    # Imported when `gcs impair` is parsed (as `gcs sim`'s): the proxy's module defines them.
+    from gcs.cli.commands.impair import add_arguments
+
+    add_arguments(p)
+
+
+def _register_impair(sub: Subparsers, name: str) -> None:
+    p = sub.add_parser(name, help="a UDP proxy that drops, delays, reorders and duplicates "
+                                  "datagrams (loss tests on loopback)")
+    if not isinstance(p, SubcommandParser):
+        raise TypeError("the gcs subcommands' parser class must be SubcommandParser")
+    p.add_arguments_later(_impair_arguments)
+    p.set_defaults(func=_impair)
+
+
+def _keys(args: argparse.Namespace) -> int:
+    # Imported on use (see the module docstring): the MAVLink link (pymavlink) for install.
+    from gcs.cli.commands import keys
+
+    return keys.run(args)
+
+
+def _keys_arguments(p: argparse.ArgumentParser) -> None:
+    # Imported when `gcs keys` is parsed (as `gcs sim`'s): the keys module defines them.
+    from gcs.cli.commands.keys import add_arguments
+
+    add_arguments(p)
+
+
+def _register_keys(sub: Subparsers, name: str) -> None:
+    p = sub.add_parser(name, help="MAVLink 2 signing keys: create one, show its fingerprint, "
+                                  "install it on a vehicle (SETUP_SIGNING)")
+    if not isinstance(p, SubcommandParser):
+        raise TypeError("the gcs subcommands' parser class must be SubcommandParser")
+    p.add_arguments_later(_keys_arguments)
+    p.set_defaults(func=_keys)
+
+
 # (subcommand name, function that adds it to the ``gcs`` subparsers), in the order of --help.
 COMMANDS: list[tuple[str, Callable[[Subparsers, str], None]]] = [
     ("start", _register_start),
@@ -172,4 +240,6 @@ COMMANDS: list[tuple[str, Callable[[Subparsers, str], None]]] = [
     ("goal", _register_goal),
     ("land", _register_land),
     ("status", _register_status),
+    ("impair", _register_impair),
+    ("keys", _register_keys),
 ]

@@ -63,6 +63,7 @@ __all__ = ["FlightRules", "MissionAborted", "Phase", "Supervisor"]
 
 log = logging.getLogger(__name__)
 
+LOST_LAND_TIMEOUT_S = 5.0  # how long a lost vehicle's land command may take before we give up
 LOST_RADIUS_M = 0.15  # a lost vehicle, as an obstacle: about a Crazyflie's size plus margin
 LOST_INFLUENCE_M = 0.6  # its d_0
 LAND_SPEED = 0.3  # m/s: the filtered descent before the autopilots land
@@ -151,7 +152,8 @@ class Supervisor:
         self._velocity_control = False  # the vehicles follow our set points (not take-off)
         self._fallback: set[str] = set()  # vehicles the safety filter flew on its fallback
         self._breach_told = False
-        self.requests = requests or OperatorRequests(mission.arena)
+        self.requests = requests or OperatorRequests(mission)
+        self.requests.attach(self.tracker)  # live goals: checked from the swarm, summarised
         self._t0: float | None = None
         self._last_status: float | None = None
         self._tasks: set[asyncio.Future[None]] = set()
@@ -165,9 +167,10 @@ class Supervisor:
         return self.control.estimator
 
     # ----- inputs from outside (bus, CLI) ---------------------------------------------------
-    def request_goal(self, goal: np.ndarray) -> None:
-        """A live goal (the paper's sudden target change): flown from the next control step."""
-        self.requests.request_goal(goal)
+    def request_goal(self, goal: np.ndarray, sender: str = "") -> None:
+        """A live goal (the paper's sudden target change): flown from the next control step;
+        raises :class:`~gcs.flight.requests.GoalRefused` (a ValueError) with the reason."""
+        self.requests.request_goal(goal, sender)
 
     def request_land(self) -> None:
         self.requests.request_land()
@@ -382,9 +385,9 @@ class Supervisor:
             if self.requests.land.is_set():
                 self._event(MissionEvent.LAND_REQUESTED, "landing before the last goal")
                 return
-            if (new_goal := self.requests.take_goal()) is not None:
-                self.tracker.add_goal_now(new_goal)
-                self._event(MissionEvent.GOAL, str(new_goal.tolist()))
+            if (live := self.requests.take_goal()) is not None:
+                self.tracker.fly_live_goal(live, self._t())
+                self._event(MissionEvent.GOAL, f"{live.label()} flown from now")
                 goal_started = now
             if self.tracker.done:
                 return
@@ -397,11 +400,10 @@ class Supervisor:
             obs = self.control.observe(self._t(), Phase.GOALS.value, goal, belief, commands, plan)
             self._safety_events(plan.safety if plan is not None else None)
             if self.tracker.check_arrival(self.control.decision_positions(belief)):
-                self._event(MissionEvent.GOAL_REACHED,
-                            f"{self.tracker.goals_reached}/{self.tracker.goals_total}")
+                self._event(MissionEvent.GOAL_REACHED, self.tracker.last_arrival)
                 goal_started = now
             elif now - goal_started > self.mission.goals.timeout_s:
-                raise MissionAborted(f"goal {self.tracker.goal_index + 1} not reached within "
+                raise MissionAborted(f"{self.tracker.current_label} not reached within "
                                      f"{self.mission.goals.timeout_s:g} s")
             if self._status_due():
                 self._publish_step(goal, belief, obs, plan)
@@ -424,6 +426,7 @@ class Supervisor:
                       plan: PlanStep | None) -> None:
         self._publish(
             force=False, goal_index=self.tracker.goal_index,
+            goal_source=self.tracker.goal_source,
             goal=tuple(float(x) for x in goal),
             formation_error_m=None if plan is None else plan.formation_error,
             min_separation_m=_finite(obs.separation_m),
@@ -432,6 +435,21 @@ class Supervisor:
                 belief.known_ids, (int(a) for a in plan.assign), strict=True)))
 
     async def land_all(self) -> None:
+        self.requests.close("the mission's goals are over: the swarm is landing")
+        # Lost vehicles may still hear us (a one-way loss, a frozen link process that resumes):
+        # tell them to land too, without waiting on them (bounded: they may never answer).
+        lost = [v for v in self.handles if v in self._airborne and v in self.lost]
+        self._airborne.difference_update(lost)
+        reach = asyncio.ensure_future(self._all(
+            "land (lost vehicle)", lost, lambda h: _bounded(h.land(), LOST_LAND_TIMEOUT_S))
+        ) if lost else None
+        try:
+            await self._land_reachable()
+        finally:
+            if reach is not None:
+                await reach
+
+    async def _land_reachable(self) -> None:
         ids = [v for v in self.handles if v in self._airborne and v not in self.lost]
         if not ids:
             return
@@ -530,8 +548,7 @@ class Supervisor:
             await self.fly_goals()
             await self.land_all()
             self.tracker.completed = self.tracker.goals_reached == self.tracker.goals_total
-            self._publish(phase=Phase.DONE, message="mission complete"
-                          if self.tracker.completed else "landed before the last goal")
+            self._publish(phase=Phase.DONE, message=self.tracker.outcome_message())
         except MissionAborted as exc:
             self.tracker.failure = str(exc)
             self._event(MissionEvent.MISSION_ABORTED, str(exc))
@@ -540,6 +557,7 @@ class Supervisor:
             self._publish(phase=Phase.FAILED, message=str(exc))  # landing is over: still failed
         except asyncio.CancelledError:
             self.tracker.failure = "interrupted"
+            self.tracker.interrupted = True
             self._event(MissionEvent.INTERRUPTED, "landing everyone")
             await asyncio.shield(self._safe_land())
             raise
@@ -560,6 +578,13 @@ class Supervisor:
             final[vid] = VehicleOutcome(armed=None if tel is None else tel.armed,
                                         landed=None if tel is None else tel.landed.value)
         return self.tracker.summary(vehicles_final=final)
+
+
+async def _bounded(coro: Awaitable[None], timeout_s: float) -> None:
+    try:
+        await asyncio.wait_for(coro, timeout_s)
+    except TimeoutError:
+        raise TimeoutError(f"no answer within {timeout_s:g} s") from None
 
 
 def _finite(x: float | None) -> float | None:

@@ -3,29 +3,38 @@
 :class:`MissionTracker` knows the goal sequence (with live goal changes), decides arrival, and
 accumulates the run's safety figures; :meth:`summary` is the ``--summary`` record. Pure: the caller
 passes time and positions.
+
+Mission goals and live goals are kept apart: ``goals_reached`` counts the mission file's goals
+only. A live goal replaces the goal being flown at once; a mission goal it replaces is skipped
+(``goals_skipped``) and never flown, and the mission is then not ``completed`` whatever the swarm
+reached (:attr:`outcome` says ``live goals``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gcs.formation.metrics import min_separation
-from gcs.mission.status import MissionSummary, SafetyViolation
+from gcs.mission.status import LiveGoal, LiveGoalOutcome, MissionSummary, SafetyViolation
+
+if TYPE_CHECKING:
+    from gcs.flight.requests import LiveGoalLog
 
 __all__ = ["MissionTracker"]
 
 
 @dataclass
 class MissionTracker:
-    goals: list[np.ndarray]
+    goals: list[np.ndarray]  # the mission's, in flight order
     tolerance: float  # m, barycenter (xy) to goal
     vehicles: int
-    goal_index: int = 0
-    goals_reached: int = 0
+    goal_index: int = 0  # the next mission goal (those before it were reached or skipped)
+    goals_reached: int = 0  # mission goals only
+    goals_skipped: int = 0  # mission goals a live goal replaced
     min_separation: float = float("inf")
     min_obstacle_distance: float = float("inf")
     min_wall_distance: float = float("inf")
@@ -37,7 +46,11 @@ class MissionTracker:
     end_time: float | None = None
     completed: bool = False
     failure: str | None = None
+    interrupted: bool = False
     first_violation: SafetyViolation | None = None
+    live_goals: LiveGoalLog | None = None  # every live goal received (OperatorRequests.attach)
+    live: LiveGoal | None = None  # the live goal flown now
+    last_arrival: str = ""  # what check_arrival last found reached, for messages
     _last: dict[str, np.ndarray] = field(default_factory=dict)  # each vehicle's last position
     _last_ids: tuple[str, ...] = ()
     _last_q: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -48,19 +61,58 @@ class MissionTracker:
 
     @property
     def current_goal(self) -> np.ndarray | None:
+        if self.live is not None:
+            return np.asarray(self.live.position, dtype=float)
         return self.goals[self.goal_index] if self.goal_index < len(self.goals) else None
 
     @property
-    def done(self) -> bool:
-        return self.goal_index >= len(self.goals)
+    def current_label(self) -> str:
+        """The goal flown now, for messages: ``goal 2/3`` or ``live goal 1 [..] from ..``."""
+        if self.live is not None:
+            return self.live.label()
+        return f"goal {min(self.goal_index + 1, self.goals_total)}/{self.goals_total}"
 
-    def add_goal_now(self, goal: np.ndarray) -> None:
-        """A live goal (``gcs goal``): it replaces the current one at once; the rest follow."""
-        goal = np.asarray(goal, dtype=float)
-        if self.done:
-            self.goals.append(goal)
+    @property
+    def goal_source(self) -> str:
+        """Who asked for the goal flown now: "" for the mission's, else the live sender."""
+        return "" if self.live is None else (self.live.sender or "live")
+
+    @property
+    def done(self) -> bool:
+        return self.live is None and self.goal_index >= len(self.goals)
+
+    def barycenter(self) -> np.ndarray | None:
+        """The last observed positions' mean, (3,) m, or None before any."""
+        return None if len(self._last_q) == 0 else self._last_q.mean(axis=0)
+
+    def fly_live_goal(self, goal: LiveGoal, t: float | None = None) -> None:
+        """Fly live goal ``goal`` from now (run time ``t``, s): it replaces the goal flown now
+        (a mission goal so replaced is skipped), or follows the mission's last."""
+        if self.live is not None:
+            replaced = f"live goal {self.live.number}"
+            self._note(self.live, outcome=LiveGoalOutcome.REPLACED)
+        elif self.goal_index < len(self.goals):
+            replaced = f"mission goal {self.goal_index + 1}"
+            self.goal_index += 1
+            self.goals_skipped += 1
         else:
-            self.goals[self.goal_index] = goal  # the goal it displaces is no longer flown
+            replaced = ""
+        self.live = goal
+        self._note(goal, outcome=LiveGoalOutcome.FLYING, replaced=replaced,
+                   flown_from_s=self._run_time(t))
+
+    def _note(self, goal: LiveGoal, **changes: Any) -> None:
+        if self.live_goals is not None and goal.number > 0:
+            updated = self.live_goals.update(goal.number, **changes)
+            if self.live is not None and self.live.number == goal.number:
+                self.live = updated
+
+    def _run_time(self, t: float | None) -> float | None:
+        if t is not None:
+            return round(t, 3)
+        if self.start_time is None or self.end_time is None:
+            return None
+        return round(self.end_time - self.start_time, 3)
 
     def observe(
         self,
@@ -112,16 +164,45 @@ class MissionTracker:
             self.first_violation = violation
 
     def check_arrival(self, positions: np.ndarray) -> bool:
-        """Advance to the next goal if the barycenter is within tolerance of the current one."""
+        """Advance to the next goal if the barycenter is within tolerance of the current one
+        (xy); :attr:`last_arrival` then names the goal reached."""
         goal = self.current_goal
         if goal is None or len(positions) == 0:
             return False
         b = np.asarray(positions, dtype=float).mean(axis=0)
-        if float(np.linalg.norm((b - goal)[:2])) <= self.tolerance:
-            self.goal_index += 1
-            self.goals_reached += 1
+        if float(np.linalg.norm((b - goal)[:2])) > self.tolerance:
+            return False
+        if self.live is not None:
+            live, self.live = self.live, None
+            self.last_arrival = f"{live.label()} reached"
+            self._note(live, outcome=LiveGoalOutcome.REACHED, reached_s=self._run_time(None))
             return True
-        return False
+        self.goal_index += 1
+        self.goals_reached += 1
+        self.last_arrival = f"{self.goals_reached}/{self.goals_total}"
+        return True
+
+    @property
+    def outcome(self) -> str:
+        """How the run ended, in one phrase (:data:`gcs.mission.status.OUTCOMES`)."""
+        if self.interrupted:
+            return "interrupted"
+        if self.failure is not None:
+            return "failed"
+        if self.completed:
+            return "completed"
+        if self.done:
+            return "live goals"
+        return "landed before the last goal"
+
+    def outcome_message(self) -> str:
+        """The final status line of a run that landed normally."""
+        if self.completed:
+            return "mission complete"
+        if self.done and self.goals_skipped:
+            return (f"landed after the live goals: {self.goals_reached}/{self.goals_total} "
+                    f"mission goals reached, {self.goals_skipped} replaced by live goals")
+        return "landed before the last goal"
 
     def summary(self, **extra: Any) -> MissionSummary:
         """The run's :class:`~gcs.mission.status.MissionSummary`; ``extra`` sets its live or
@@ -148,5 +229,9 @@ class MissionTracker:
             failure=self.failure,
             safe=self.first_violation is None,
             first_violation=self.first_violation,
+            outcome=self.outcome,
+            mission_goals_skipped=self.goals_skipped,
+            live_goals=() if self.live_goals is None else self.live_goals.final(),
+            interrupted=self.interrupted,
             **extra,
         )

@@ -33,7 +33,7 @@ from gcs.mission.sections import VehicleGrid, VehicleSpec
 if TYPE_CHECKING:
     from gcs.mission.model import Mission
 
-__all__ = ["check_clearances", "takeoff_clearance"]
+__all__ = ["check_clearances", "live_goal_refusal", "takeoff_clearance"]
 
 # A value written in the file exactly at a limit is not a breach once float arithmetic has
 # rounded it (6.0 - 5.9 < 0.1).
@@ -230,81 +230,124 @@ def _starts_clear(fleet: _Fleet) -> str | None:
 
 
 def _goals_clear(fleet: _Fleet) -> str | None:
-    """Each goal keeps ``wall_margin_m`` from the floor (and, with walls, the ceiling and walls)
-    and ``obstacle_margin_m`` from every obstacle."""
-    mission = fleet.mission
+    """Each goal of the file keeps its margins (:func:`_goal_margins`)."""
+    for k, point in enumerate(fleet.mission.goals.points):
+        msg = _goal_margins(fleet.mission, np.asarray(point, dtype=float))
+        if msg is not None:
+            return f"goals.points.{k}: {msg}"
+    return None
+
+
+def _goal_margins(mission: Mission, g: np.ndarray) -> str | None:
+    """Goal ``g`` (3,) keeps ``wall_margin_m`` from the floor (and, with walls, the ceiling and
+    walls) and ``obstacle_margin_m`` from every obstacle; else why not, as ``goal [x, y, z] is
+    ...``. The one rule for the file's goals and the live ones (:func:`live_goal_refusal`)."""
     arena, safety = mission.arena, mission.safety
     wm, om = safety.wall_margin_m, safety.obstacle_margin_m
-    obstacles = mission.obstacle_models()
     lo, hi = arena.lo, arena.hi
-    for k, point in enumerate(mission.goals.points):
-        g = np.asarray(point, dtype=float)
-        where = f"goals.points.{k}: goal {_pt(g)}"
-        if g[2] - lo[2] < wm - _TOL_M:
-            return (f"{where} is {_m(g[2] - lo[2])} m above the floor (safety.wall_margin_m is "
-                    f"{_m(wm)} m); raise its z to at least {_m(lo[2] + wm)} m")
-        if arena.walls:
-            if hi[2] - g[2] < wm - _TOL_M:
-                return (f"{where} is {_m(hi[2] - g[2])} m under the ceiling z = {_m(hi[2])} "
-                        f"(safety.wall_margin_m is {_m(wm)} m); lower its z to at most "
-                        f"{_m(hi[2] - wm)} m")
-            gaps = np.concatenate([g[:2] - lo[:2], hi[:2] - g[:2]])
-            face = int(np.argmin(gaps))
-            if gaps[face] < wm - _TOL_M:
-                wall = (lo if face < 2 else hi)[face % 2]
-                return (f"{where} is {_m(gaps[face])} m from the wall {_WALLS[face]} = "
-                        f"{_m(wall)} (safety.wall_margin_m is {_m(wm)} m); move it at least "
-                        f"{_m(wm)} m inside")
-        for j, obs in enumerate(obstacles):
-            d = float(obs.distance_normal(g[None, :])[0][0])
-            if d <= 0.0:
-                return f"{where} is inside obstacles.{j}"
-            if d < om - _TOL_M:
-                return (f"{where} is {_m(d)} m from obstacles.{j} (safety.obstacle_margin_m is "
-                        f"{_m(om)} m); move it further away")
+    where = f"goal {_pt(g)}"
+    if g[2] - lo[2] < wm - _TOL_M:
+        return (f"{where} is {_m(g[2] - lo[2])} m above the floor (safety.wall_margin_m is "
+                f"{_m(wm)} m); raise its z to at least {_m(lo[2] + wm)} m")
+    if arena.walls:
+        if hi[2] - g[2] < wm - _TOL_M:
+            return (f"{where} is {_m(hi[2] - g[2])} m under the ceiling z = {_m(hi[2])} "
+                    f"(safety.wall_margin_m is {_m(wm)} m); lower its z to at most "
+                    f"{_m(hi[2] - wm)} m")
+        gaps = np.concatenate([g[:2] - lo[:2], hi[:2] - g[:2]])
+        face = int(np.argmin(gaps))
+        if gaps[face] < wm - _TOL_M:
+            wall = (lo if face < 2 else hi)[face % 2]
+            return (f"{where} is {_m(gaps[face])} m from the wall {_WALLS[face]} = "
+                    f"{_m(wall)} (safety.wall_margin_m is {_m(wm)} m); move it at least "
+                    f"{_m(wm)} m inside")
+    for j, obs in enumerate(mission.obstacle_models()):
+        d = float(obs.distance_normal(g[None, :])[0][0])
+        if d <= 0.0:
+            return f"{where} is inside obstacles.{j}"
+        if d < om - _TOL_M:
+            return (f"{where} is {_m(d)} m from obstacles.{j} (safety.obstacle_margin_m is "
+                    f"{_m(om)} m); move it further away")
     return None
+
+
+def live_goal_refusal(mission: Mission, point: object,
+                      came_from: np.ndarray | None = None) -> str | None:
+    """Why the swarm may not be sent to the live goal ``point`` (m, world ENU), as one line, or
+    None if it may: the rules a goal of the file meets at load, applied to one goal.
+
+    In order: three finite numbers; inside the arena; the margins of :func:`_goal_margins`
+    (floor, ceiling, walls, obstacles); with walls, the formation's slots at the goal, at the
+    heading of Eq. (1) from ``came_from`` ((3,) m: where the swarm is; default the starts'
+    barycenter), as :func:`_formation_fits` checks each goal of the file. Every vehicle of the
+    mission counts, flying or not, as at load.
+    """
+    try:
+        g = np.asarray(point, dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        return f"goal must be three numbers [x, y, z] in metres, got {point!r}"
+    if not np.all(np.isfinite(g)):
+        return f"goal must be three finite numbers, got {g.tolist()}"
+    arena = mission.arena
+    if not arena.contains(g):
+        return f"goal {_pt(g)} is outside the arena {_pt(arena.lo)}..{_pt(arena.hi)}"
+    msg = _goal_margins(mission, g)
+    if msg is not None or not arena.walls:
+        return msg
+    vehicles = mission.vehicle_list()
+    start = mission.start_positions().mean(axis=0) if came_from is None else came_from
+    alpha = formation_angle(np.asarray(start, dtype=float), g, 0.0)
+    return _formation_at(mission, len(vehicles), g, alpha)
 
 
 def _formation_fits(fleet: _Fleet) -> str | None:
     """At each goal, the formation's slots (Eq. (2), centred on the goal, at the heading of
     Eq. (1) from the previous goal in flight order, or from the starts' barycenter for the
-    first) keep ``wall_margin_m`` from the walls. Only with walls; the formation is planar, so
-    the goal's own check covers floor and ceiling."""
+    first) keep ``wall_margin_m`` from the walls (:func:`_formation_at`). Only with walls; the
+    formation is planar, so the goal's own check covers floor and ceiling."""
     mission = fleet.mission
-    arena = mission.arena
-    if not arena.walls:
+    if not mission.arena.walls:
         return None
     n = len(fleet.vehicles)
-    shape, spacing = mission.formation.shape, mission.formation.spacing
-    wm = mission.safety.wall_margin_m
-    lo, hi = arena.lo[:2] + wm, arena.hi[:2] - wm
     came_from = fleet.starts.mean(axis=0)
     alpha = 0.0
     for k in mission.goals.order_indices():
         goal = np.asarray(mission.goals.points[k], dtype=float)
         alpha = formation_angle(came_from, goal, alpha)
         came_from = goal
-        slots = formation(shape, n, alpha, spacing)[:, :2] + goal[:2]
-        over = np.concatenate([lo - slots.min(axis=0), slots.max(axis=0) - hi])  # x-,y-,x+,y+
-        face = int(np.argmax(over))
-        if over[face] <= _TOL_M:
-            continue
-        axis = face % 2
-        wall = (arena.lo if face < 2 else arena.hi)[axis]
-        what = (f"goals.points.{k}: the {shape} formation of {n} vehicles (formation.spacing "
-                f"{_m(spacing)} m) at goal {_pt(goal)}, heading {math.degrees(alpha):.0f} deg "
-                f"(Eq. (1))")
-        width = float(np.ptp(slots[:, axis]))
-        room = float(hi[axis] - lo[axis])
-        if width > room + _TOL_M:
-            return (f"{what}, is {_m(width)} m across along {_WALLS[face]}, more than the "
-                    f"{_m(room)} m the arena leaves inside safety.wall_margin_m ({_m(wm)} m); "
-                    f"lower formation.spacing or enlarge the arena")
-        clearance = wm - float(over[face])
-        named = f"the wall {_WALLS[face]} = {_m(wall)}"
-        reach = (f"comes {_m(clearance)} m from {named}" if clearance >= 0
-                 else f"crosses {named} by {_m(-clearance)} m")
-        shift = math.ceil(float(over[face]) * 1000.0) / 1000.0
-        return (f"{what}, {reach} (safety.wall_margin_m is {_m(wm)} m); move the goal at least "
-                f"{_m(shift)} m away from that wall")
+        msg = _formation_at(mission, n, goal, alpha)
+        if msg is not None:
+            return f"goals.points.{k}: {msg}"
     return None
+
+
+def _formation_at(mission: Mission, n: int, goal: np.ndarray, alpha: float) -> str | None:
+    """The formation of ``n`` vehicles centred on ``goal`` at heading ``alpha`` (rad) keeps
+    ``wall_margin_m`` from the walls; else why not, as ``the <shape> formation ...``."""
+    arena = mission.arena
+    shape, spacing = mission.formation.shape, mission.formation.spacing
+    wm = mission.safety.wall_margin_m
+    lo, hi = arena.lo[:2] + wm, arena.hi[:2] - wm
+    slots = formation(shape, n, alpha, spacing)[:, :2] + goal[:2]
+    over = np.concatenate([lo - slots.min(axis=0), slots.max(axis=0) - hi])  # x-,y-,x+,y+
+    face = int(np.argmax(over))
+    if over[face] <= _TOL_M:
+        return None
+    axis = face % 2
+    wall = (arena.lo if face < 2 else arena.hi)[axis]
+    what = (f"the {shape} formation of {n} vehicles (formation.spacing "
+            f"{_m(spacing)} m) at goal {_pt(goal)}, heading {math.degrees(alpha):.0f} deg "
+            f"(Eq. (1))")
+    width = float(np.ptp(slots[:, axis]))
+    room = float(hi[axis] - lo[axis])
+    if width > room + _TOL_M:
+        return (f"{what}, is {_m(width)} m across along {_WALLS[face]}, more than the "
+                f"{_m(room)} m the arena leaves inside safety.wall_margin_m ({_m(wm)} m); "
+                f"lower formation.spacing or enlarge the arena")
+    clearance = wm - float(over[face])
+    named = f"the wall {_WALLS[face]} = {_m(wall)}"
+    reach = (f"comes {_m(clearance)} m from {named}" if clearance >= 0
+             else f"crosses {named} by {_m(-clearance)} m")
+    shift = math.ceil(float(over[face]) * 1000.0) / 1000.0
+    return (f"{what}, {reach} (safety.wall_margin_m is {_m(wm)} m); move the goal at least "
+            f"{_m(shift)} m away from that wall")

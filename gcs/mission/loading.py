@@ -3,10 +3,18 @@
 A broken file is answered by :class:`MissionError` whose message is one line naming the file, the
 field and what was expected (``missions/x.yaml: goals.points.1: expected 3 numbers [x, y, z] in
 metres, got [1, 2]``). Nothing past :func:`load_mission` sees a raw dict.
+
+A file is bounded before it is parsed: at most :data:`MAX_MISSION_BYTES` are read (a larger file
+is refused by its size, before it is read whole), and the parsed document may hold at most
+:data:`MAX_MISSION_VALUES` values counted through its aliases, so that a YAML "billion laughs"
+(a few hundred bytes of nested aliases that stand for 10^9 values) is refused instead of
+expanding in what reads it next. A document nested more than :data:`MAX_MISSION_DEPTH` deep is
+refused before it is built (building it recurses once per level).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -16,7 +24,16 @@ from pydantic_core import ErrorDetails
 
 from gcs.mission.model import Mission
 
-__all__ = ["MissionError", "load_mission", "parse_mission"]
+__all__ = ["MAX_MISSION_BYTES", "MAX_MISSION_DEPTH", "MAX_MISSION_VALUES", "MissionError",
+           "load_mission", "parse_mission"]
+
+# A mission of 5000 vehicles listed one by one is about 0.4 MB; a grid is a few lines.
+MAX_MISSION_BYTES = 1_000_000
+# Values (mappings, lists, keys, scalars) of the parsed document, each alias counted again for
+# what it stands for: a 1 MB file without aliases holds fewer than 500,000.
+MAX_MISSION_VALUES = 1_000_000
+# Mappings and lists inside each other; a mission needs 4 (obstacles.0.center.0).
+MAX_MISSION_DEPTH = 64
 
 
 class MissionError(Exception):
@@ -118,15 +135,78 @@ def parse_mission(data: object, path: str = "<mission>") -> Mission:
         raise MissionError(_format_error(path, err, data)) from None
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission file; raises :class:`MissionError` (one line) on any fault."""
-    p = Path(path)
+def _mb(n: int) -> str:
+    return f"{n / 1e6:.3g} MB"
+
+
+def _read_bounded(p: Path) -> str:
+    """The file's text, refused by size first: at most :data:`MAX_MISSION_BYTES` are read,
+    whatever the file claims (a pipe or a device has no size)."""
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size > MAX_MISSION_BYTES:
+                raise MissionError(f"{p}: the mission file is {_mb(size)}, over the "
+                                   f"{_mb(MAX_MISSION_BYTES)} limit for mission files")
+            raw = f.read(MAX_MISSION_BYTES + 1)
     except FileNotFoundError:
         raise MissionError(f"{p}: no such mission file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise MissionError(f"{p}: cannot read the mission file ({exc})") from None
+    if len(raw) > MAX_MISSION_BYTES:
+        raise MissionError(f"{p}: the mission file is over the {_mb(MAX_MISSION_BYTES)} limit "
+                           "for mission files")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MissionError(f"{p}: cannot read the mission file ({exc})") from None
+
+
+def _deeper_than(text: str, limit: int) -> bool:
+    """Whether the YAML nests mappings and lists more than ``limit`` deep. From the parser's
+    events, which come without recursion: building the document recurses once per level, and
+    a few thousand levels would end in a RecursionError. A syntax error is not judged here."""
+    depth = 0
+    try:
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+                depth += 1
+                if depth > limit:
+                    return True
+            elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                depth -= 1
+    except yaml.YAMLError:
+        return False  # yaml.safe_load says what is wrong, with its line and column
+    return False
+
+
+def _expands_beyond(data: object, limit: int) -> bool:
+    """Whether ``data`` holds more than ``limit`` values, each alias counted again (so a cycle
+    never ends the count early). Iterative: the document may be deep."""
+    budget = limit
+    stack = [data]
+    while stack:
+        x = stack.pop()
+        budget -= 1
+        if budget < 0:
+            return True
+        if isinstance(x, dict):
+            stack.extend(x.keys())
+            stack.extend(x.values())
+        elif isinstance(x, list):
+            stack.extend(x)
+    return False
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file; raises :class:`MissionError` (one line) on any fault,
+    including a file over :data:`MAX_MISSION_BYTES` or a document of more than
+    :data:`MAX_MISSION_VALUES` values."""
+    p = Path(path)
+    text = _read_bounded(p)
+    if _deeper_than(text, MAX_MISSION_DEPTH):
+        raise MissionError(f"{p}: YAML nested more than {MAX_MISSION_DEPTH} deep: not a "
+                           "mission")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -134,4 +214,12 @@ def load_mission(path: str | Path) -> Mission:
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
         problem = getattr(exc, "problem", None) or "invalid YAML"
         raise MissionError(f"{p}: {where}YAML syntax error: {problem}") from None
+    except RecursionError:  # not expected after _deeper_than; kept so it is never a traceback
+        raise MissionError(f"{p}: YAML nested too deeply to be a mission") from None
+    except (ValueError, OverflowError) as exc:  # a constructor's: a 5000-digit int, 2001-13-45
+        raise MissionError(f"{p}: a YAML value cannot be read: {str(exc)[:200]}") from None
+    if _expands_beyond(data, MAX_MISSION_VALUES):
+        raise MissionError(f"{p}: the mission expands to more than {MAX_MISSION_VALUES:,} "
+                           "values (YAML aliases that repeat each other, or a cycle); write "
+                           "the values out")
     return parse_mission(data, str(p))

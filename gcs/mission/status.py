@@ -11,8 +11,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field, fields
 
-__all__ = ["MissionEvent", "MissionStatus", "MissionSummary", "Phase", "SafetyViolation",
-           "VehicleOutcome"]
+__all__ = ["LiveGoal", "LiveGoalOutcome", "MissionEvent", "MissionStatus", "MissionSummary",
+           "Phase", "SafetyViolation", "VehicleOutcome"]
 
 
 class Phase(str, enum.Enum):
@@ -68,6 +68,9 @@ class MissionStatus:
     lowest_separation_m: float | None = None  # over the run so far
     allocation: dict[str, int] = field(default_factory=dict)  # vehicle id -> slot
     message: str = ""
+    # Who sent the goal flown now: "" for a goal of the mission file, else the live goal's
+    # sender ("live" when it gave none); goal_index then counts the mission goals passed.
+    goal_source: str = ""
 
 
 @dataclass(frozen=True)
@@ -119,10 +122,72 @@ class SafetyViolation:
                 f"at t = {self.t_s:.1f} s")
 
 
+class LiveGoalOutcome(str, enum.Enum):
+    """What became of one live goal (``gcs goal``)."""
+
+    REFUSED = "refused"  # failed the checks a mission goal meets at load: never flown
+    PENDING = "pending"  # accepted, not taken yet (flown from the next control step)
+    FLYING = "flying"  # the swarm is flying to it
+    REACHED = "reached"
+    REPLACED = "replaced"  # a newer live goal took its place before it was reached
+    NOT_REACHED = "not reached"  # the run ended (landing, failure, Ctrl-C) before it was reached
+    NOT_FLOWN = "not flown"  # accepted, but the goals were over before it could be taken
+
+
+@dataclass(frozen=True)
+class LiveGoal:
+    """One live goal as the planner received it, and what became of it.
+
+    ``number`` counts the live goals of the run from 1, in the order received; ``position`` m
+    world ENU; ``sender`` is who the goal message says sent it (``gcs goal --sender``; the bus's
+    access control decides who may send at all); ``received_s`` the planner's UNIX time when it
+    was decided on; ``reason`` why it was refused ("" if accepted). ``flown_from_s`` and
+    ``reached_s`` are run times (s, as ``duration_s``), None if it never got there.
+    ``replaced`` names what it displaced when flown: ``mission goal K`` (K counts the mission's
+    goals in flight order from 1, and that goal is not flown), ``live goal K``, or "" (flown after
+    the mission's goals).
+    """
+
+    number: int
+    position: tuple[float, float, float]
+    sender: str
+    received_s: float
+    accepted: bool
+    reason: str = ""
+    outcome: LiveGoalOutcome = LiveGoalOutcome.PENDING
+    flown_from_s: float | None = None
+    reached_s: float | None = None
+    replaced: str = ""
+
+    @property
+    def reached(self) -> bool:
+        return self.outcome is LiveGoalOutcome.REACHED
+
+    def label(self) -> str:
+        """``live goal 2 [1, 2, 1] from alice@ops``: how messages name it."""
+        where = "[" + ", ".join(f"{round(v, 3) + 0.0:g}" for v in self.position) + "]"
+        return f"live goal {self.number} {where} from {self.sender or 'an unnamed sender'}"
+
+    def as_dict(self) -> dict[str, object]:
+        return {"number": self.number, "position": list(self.position), "sender": self.sender,
+                "received_s": self.received_s, "accepted": self.accepted, "reason": self.reason,
+                "outcome": self.outcome.value, "reached": self.reached,
+                "flown_from_s": self.flown_from_s, "reached_s": self.reached_s,
+                "replaced": self.replaced}
+
+
 @dataclass(frozen=True)
 class MissionSummary:
     """The ``--summary`` record of one run. Distances in metres, times in seconds; ``None``
     where a figure was never measured (e.g. no obstacle). :meth:`as_dict` is the JSON form.
+
+    ``goals_total`` and ``goals_reached`` count the mission file's goals only;
+    ``mission_goals_skipped`` those that live goals replaced before they were reached (never
+    flown). ``completed`` is true only when every mission goal was reached: a run whose live
+    goals replaced some is not completed, whatever it reached. ``outcome`` says how the run
+    ended in one phrase (:data:`OUTCOMES`); ``live_goals`` lists every live goal received,
+    accepted or refused (:class:`LiveGoal`); ``interrupted`` is true when Ctrl-C (or SIGTERM)
+    stopped the run, after everyone was told to land.
 
     ``safe`` is the safety verdict: no separation, obstacle or wall margin of the mission's
     ``safety`` section was broken (``first_violation`` says when and by whom, if one was).
@@ -145,6 +210,10 @@ class MissionSummary:
     failure: str | None = None
     safe: bool = True
     first_violation: SafetyViolation | None = None
+    outcome: str = ""
+    mission_goals_skipped: int = 0
+    live_goals: tuple[LiveGoal, ...] = ()
+    interrupted: bool = False
     vehicles_final: dict[str, VehicleOutcome] | None = None
     wall_clock_s: float | None = None
     speedup: float | None = None
@@ -160,6 +229,8 @@ class MissionSummary:
                 continue
             if f.name == "vehicles_lost":
                 value = list(value)
+            elif f.name == "live_goals":
+                value = [g.as_dict() for g in value]
             elif f.name == "first_violation":
                 value = None if value is None else value.as_dict()
             elif f.name == "vehicles_final":
@@ -167,5 +238,15 @@ class MissionSummary:
             out[f.name] = value
         return out
 
+
+# MissionSummary.outcome: how a run ended.
+OUTCOMES = {
+    "completed": "every goal of the mission was reached",
+    "live goals": "live goals replaced some of the mission's goals; the last goal flown was "
+                  "reached",
+    "landed before the last goal": "an operator asked everyone to land",
+    "failed": "the mission was aborted (failure says why)",
+    "interrupted": "Ctrl-C or SIGTERM: everyone was told to land",
+}
 
 _OPTIONAL_FIELDS = ("vehicles_final", "wall_clock_s", "speedup", "control_rate_hz", "dynamics_hz")

@@ -17,15 +17,19 @@ Modules, one job each:
     :mod:`.setpoints`    the bounded velocity set-point stream.
     :mod:`.commands`     COMMAND_LONG with ack, retry and timeout.
     :mod:`.state`        one vehicle's routing, telemetry, set-point and command state.
+    :mod:`.signing`      MAVLink 2 signing: keys, key files, signatures, replay window.
+    :mod:`.provision`    installing a key on a vehicle (SETUP_SIGNING), for ``gcs keys``.
     :mod:`.core`         the sans-IO link: routing by system id, duplicates, timers, outputs.
     :mod:`.autopilots`   PX4 and ArduPilot strategies (modes, take-off, offboard/guided).
     :mod:`.vehicle`      the VehicleHandle: telemetry, commands, set points.
     :mod:`.link`         the Link: transport, clock and timer task around the core.
     :mod:`.tlog`         ``.tlog`` writer.
 
-Signing: this link neither signs nor checks signatures (signed frames are accepted unchecked
-and counted). pymavlink 2.4.50 records a frame's timestamp *before* verifying its signature;
-whoever adds signing must verify first.
+Signing (:mod:`.signing`): with a key (``?signing=KEYFILE`` on the URI) the link signs what it
+sends and refuses unsigned, forged, replayed and stale frames, checking the signature before it
+believes the timestamp (pymavlink 2.4.50 records a frame's timestamp first, so one forged frame
+with a far-future timestamp would lock the genuine stream out). Without a key, signed frames are
+accepted unchecked and counted (``signed_unverified``).
 """
 
 from __future__ import annotations

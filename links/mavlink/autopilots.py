@@ -5,6 +5,11 @@ The strategy is chosen from the vehicle's HEARTBEAT ``autopilot`` field
 control, hold and land into commands through a small :class:`VehicleOps` interface that the
 vehicle handle provides (commands with acknowledgement, zero-velocity pre-streaming, home
 altitude). Arming and disarming are the same on every autopilot and live in the handle.
+
+Each strategy also says what telemetry shows once a command took effect
+(:meth:`AutopilotStrategy.expectation`, an :class:`Expectation`): the link accepts that as the
+command's acknowledgement when the ack was lost, and as success when the autopilot refuses a
+command whose state is already reached (:mod:`links.mavlink.commands`).
 """
 
 from __future__ import annotations
@@ -12,16 +17,18 @@ from __future__ import annotations
 import abc
 import contextlib
 import math
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
-from links.base import CommandError
+from links.base import CommandError, LandedState
 from links.mavlink.messages import mavlink
 
 __all__ = [
     "PX4",
     "ArduPilotCopter",
     "AutopilotStrategy",
+    "Expectation",
     "GenericAutopilot",
     "UnsupportedOperation",
     "VehicleOps",
@@ -30,6 +37,35 @@ __all__ = [
 
 NAN = math.nan
 CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
+# A take-off is under way once the vehicle is this far above where it was when it was told, m
+# (well above position noise, well below any take-off altitude the supervisor asks for).
+TAKEOFF_CLIMB_M = 0.1
+AIRBORNE = frozenset({LandedState.TAKING_OFF, LandedState.IN_AIR})
+# Not ON_GROUND: an autopilot may report that while it spools up for a take-off, and a land
+# command confirmed by it would let the take-off go on.
+LANDING = frozenset({LandedState.LANDING})
+
+
+@dataclass(frozen=True)
+class Expectation:
+    """What the telemetry of a vehicle shows once a command took effect; any one of the fields
+    that is set, seen in telemetry received after the command was first sent, suffices.
+
+    Attributes:
+        armed: the HEARTBEAT's armed bit (base_mode MAV_MODE_FLAG_SAFETY_ARMED).
+        modes: flight-mode names (from HEARTBEAT custom_mode, as :meth:`mode_name` spells them).
+        landed: EXTENDED_SYS_STATE landed states.
+        climb_m: a climb of at least this much (m, up) from where the vehicle was when the
+            command was first sent (LOCAL_POSITION_NED).
+        home: the home position became known (HOME_POSITION or GLOBAL_POSITION_INT).
+    """
+
+    armed: bool | None = None
+    modes: frozenset[str] = frozenset()
+    landed: frozenset[LandedState] = frozenset()
+    climb_m: float | None = None
+    home: bool = False
 
 
 class UnsupportedOperation(Exception):
@@ -63,12 +99,16 @@ async def _home_amsl(v: VehicleOps, wait_s: float = 3.0) -> float:
     if v.home_amsl_m is not None:
         return v.home_amsl_m
     with contextlib.suppress(CommandError):
-        await v.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
-                        float(mavlink.MAVLINK_MSG_ID_HOME_POSITION))
+        await v.command(
+            mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        )
     home = await v.wait_home_amsl(wait_s)
     if home is None:
-        raise CommandError(v.vehicle_id, "MAV_CMD_NAV_TAKEOFF",
-                           "home position unknown (no HOME_POSITION or GLOBAL_POSITION_INT)")
+        raise CommandError(
+            v.vehicle_id,
+            "MAV_CMD_NAV_TAKEOFF",
+            "home position unknown (no HOME_POSITION or GLOBAL_POSITION_INT)",
+        )
     return home
 
 
@@ -80,6 +120,28 @@ class AutopilotStrategy(abc.ABC):
     @abc.abstractmethod
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         """Flight-mode name from HEARTBEAT ``base_mode`` / ``custom_mode``."""
+
+    def expectation(self, command: int, params: Sequence[float]) -> Expectation | None:
+        """What telemetry shows once COMMAND_LONG ``command`` with ``params`` took effect, or
+        None when telemetry cannot show it (then only an ack answers the command). Arming,
+        disarming, take-off and the home request are the same on every autopilot; the mode
+        commands are each autopilot's."""
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if params[0] == 1.0:
+                return Expectation(armed=True)
+            if params[0] == 0.0:
+                return Expectation(armed=False)
+            return None
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            return Expectation(landed=AIRBORNE, climb_m=TAKEOFF_CLIMB_M)
+        if command == mavlink.MAV_CMD_NAV_LAND:
+            return Expectation(landed=LANDING)
+        if (
+            command == mavlink.MAV_CMD_REQUEST_MESSAGE
+            and params[0] == mavlink.MAVLINK_MSG_ID_HOME_POSITION
+        ):
+            return Expectation(home=True)
+        return None
 
     @abc.abstractmethod
     async def takeoff(self, v: VehicleOps, altitude_m: float) -> None: ...
@@ -139,6 +201,19 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
+def _custom_mode_request(params: Sequence[float]) -> tuple[int, int] | None:
+    """(param2, param3) of a MAV_CMD_DO_SET_MODE that asks for a custom mode, as integers;
+    None for a base-mode-only request or numbers that are no mode."""
+    base, p2, p3 = params[0], params[1], params[2]
+    if not all(math.isfinite(x) for x in (base, p2, p3)):
+        return None
+    if not int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    if p2 != int(p2) or p3 != int(p3) or not (0 <= p2 < 2**32 and 0 <= p3 < 256):
+        return None
+    return int(p2), int(p3)
+
+
 class PX4(AutopilotStrategy):
     """PX4: OFFBOARD for velocity control (needs set points streaming before the switch),
     AUTO_LOITER ("HOLD"), NAV_LAND, NAV_TAKEOFF.
@@ -163,6 +238,25 @@ class PX4(AutopilotStrategy):
             return _PX4_AUTO.get(sub, "AUTO")
         return _PX4_MAIN.get(main, f"PX4_MODE_{main}_{sub}")
 
+    def expectation(self, command: int, params: Sequence[float]) -> Expectation | None:
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            mode = _custom_mode_request(params)
+            if mode is None:
+                return None
+            main, sub = mode
+            name = self.mode_name(
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(main, sub)
+            )
+            return Expectation(modes=frozenset({name}))
+        base = super().expectation(command, params)
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF and base is not None:
+            return Expectation(
+                modes=frozenset({"TAKEOFF"}), landed=base.landed, climb_m=base.climb_m
+            )
+        if command == mavlink.MAV_CMD_NAV_LAND and base is not None:
+            return Expectation(modes=frozenset({"LAND"}), landed=base.landed)
+        return base
+
     async def _set_mode(self, v: VehicleOps, main: int, sub: int = 0) -> None:
         await v.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, float(main), float(sub))
 
@@ -170,8 +264,9 @@ class PX4(AutopilotStrategy):
         # PX4 reads param7 as AMSL, and NaN would make it climb to MIS_TAKEOFF_ALT (2.5 m by
         # default: through the ceiling of a small room). So home must be known: ask for it.
         home = await _home_amsl(v)
-        await v.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, 0.0, 0.0, NAN, NAN, NAN,
-                        home + altitude_m)
+        await v.command(
+            mavlink.MAV_CMD_NAV_TAKEOFF, NAN, 0.0, 0.0, NAN, NAN, NAN, home + altitude_m
+        )
 
     async def start_velocity_control(self, v: VehicleOps) -> None:
         await v.with_zero_velocity_stream(
@@ -207,6 +302,17 @@ class ArduPilotCopter(AutopilotStrategy):
         if entry is None or entry.name.endswith("ENUM_END"):
             return f"AP_MODE_{custom_mode}"
         return entry.name.removeprefix("COPTER_MODE_")
+
+    def expectation(self, command: int, params: Sequence[float]) -> Expectation | None:
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            mode = _custom_mode_request(params)
+            if mode is None:
+                return None
+            name = self.mode_name(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode[0])
+            if mode[0] == AP_COPTER_LAND:
+                return Expectation(modes=frozenset({name}), landed=LANDING)
+            return Expectation(modes=frozenset({name}))
+        return super().expectation(command, params)
 
     async def _set_mode(self, v: VehicleOps, custom_mode: int) -> None:
         await v.command(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, float(custom_mode))

@@ -23,8 +23,17 @@ autopilot (component 1, or a HEARTBEAT whose autopilot is not MAV_AUTOPILOT_INVA
 vehicle's *owner*; only the owner's frames update telemetry and answer commands, and replies go
 to the owner's address. Another source claiming the same system id is a duplicate: counted
 (``duplicate_ids``, once per source), reported (``LinkEvent.DUPLICATE_ID``) and ignored. Once a
-vehicle is lost (silent for ``loss_timeout_s``), a new autopilot source may take it over (a
-vehicle that rebooted onto another port).
+vehicle is lost and has been silent for ``owner_rebind_s`` (default 5 s), a new
+autopilot source may take it over (a vehicle that rebooted onto another port); the takeover is
+counted (``owner_changed``) and reported (``VEHICLE_BACK``, naming both addresses).
+
+Signing (:mod:`links.mavlink.guard`, :mod:`links.mavlink.signing`): with a key, every frame sent
+is signed, and every frame for a mission vehicle is checked *before* routing: an unsigned,
+forged, replayed or stale frame is counted by reason, reported once per (system id, address,
+reason) as ``DUPLICATE_ID`` (someone claims the vehicle's id without the key) and never reaches
+ownership, telemetry or commands. Without signing, ownership is a detection (the first source
+wins; a second one is reported); with signing, a source without the key can never own a
+vehicle, nor keep it "heard".
 
 Timers (from :meth:`LinkCore.start` on): a GCS HEARTBEAT every ``heartbeat_period_s``; the
 set-point keep-alive at ``control_rate_hz`` (:mod:`links.mavlink.setpoints`); the link-loss
@@ -47,8 +56,10 @@ import numpy as np
 from links.base import CommandError, LinkCounters, LinkEvent, LinkTarget, VehicleTelemetry
 from links.mavlink.commands import DUE_EPS_S, Attempt, Finished, Params
 from links.mavlink.framing import Frame, FrameParser, ParseCounters
+from links.mavlink.guard import FrameGuard
 from links.mavlink.messages import Encoder, Inbound, crc_extras, mavlink
 from links.mavlink.options import MavlinkOptions
+from links.mavlink.signing import SigningState
 from links.mavlink.state import Address, VehicleState
 from links.mavlink.telemetry import INBOUND_IDS
 
@@ -60,6 +71,7 @@ HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 COMP_AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
 NO_ADDRESS = "vehicle not connected (no address)"
+MAX_ROGUES = 64  # duplicate sources remembered (and reported) per vehicle; more are only counted
 
 
 class TxKind(enum.Enum):
@@ -113,6 +125,8 @@ class LinkCore:
         fixed_peer: the transport sends everything to one place (udpout, tcp, serial), so a
             vehicle can be sent to before it was heard.
         created_s: the link's creation time, s (zero of the set points' ``time_boot_ms``).
+        signing: the signing state to use (tests inject one with their own wall clock);
+            default: one for ``options.signing_key``, or none without a key.
     """
 
     def __init__(
@@ -123,6 +137,7 @@ class LinkCore:
         uri: str = "",
         fixed_peer: bool = False,
         created_s: float = 0.0,
+        signing: SigningState | None = None,
     ) -> None:
         self.options = options
         self.uri = uri
@@ -133,6 +148,10 @@ class LinkCore:
         self._dgram = FrameParser(self._extras, self._pc)
         self._streams: dict[Address, FrameParser] = {}
         self._encoder = Encoder(options.gcs_system_id, options.gcs_component_id)
+        if signing is None and options.signing_key is not None:
+            signing = SigningState(options.signing_key)
+        self.guard = FrameGuard(signing, self._extras)
+        self._rebind_s = max(options.loss_timeout_s, options.owner_rebind_s)
         self._inbound = Inbound.table(INBOUND_IDS)
         self._tlog = options.tlog
         self._command_out: list[Attempt | Finished] = []
@@ -207,7 +226,8 @@ class LinkCore:
             truncated=pc.truncated,
             unknown_msgid=pc.unknown_msgid,
             bad_flags=pc.bad_flags,
-            signed_unverified=pc.signed_unverified,
+            signed_unverified=pc.signed_unverified - self.guard.signed_checked(),
+            **self.guard.counts,
             **extra,
         )
         return replace(self._counters, bad_crc=pc.bad_crc, bad_frames=pc.bad_frames, extra=merged)
@@ -285,7 +305,8 @@ class LinkCore:
             addrs = tuple(dict.fromkeys(owners))
             if not addrs:
                 return
-        self._out.append(Transmit(self._encoder.heartbeat(), addrs, TxKind.HEARTBEAT, at=now))
+        data = self.guard.outgoing(self._encoder.heartbeat())
+        self._out.append(Transmit(data, addrs, TxKind.HEARTBEAT, at=now))
 
     # ---- receive path ------------------------------------------------------------------------
 
@@ -318,14 +339,29 @@ class LinkCore:
         by_sysid = self._by_sysid
         out = self._out
         emit = self.emit_snapshots
+        guard = self.guard
+        signing = guard.on
+        verify = guard.signing.verify if guard.signing is not None else None
         for msgid, sysid, compid, _seq, payload, raw in frames:
             c.messages_in += 1
-            if tlog is not None:
+            if tlog is not None and not signing:
                 tlog.write(raw)
             v = by_sysid.get(sysid)
             if v is None:
                 c.dropped_unknown_source += 1
                 continue
+            if verify is not None:
+                why = verify(raw, msgid, sysid, compid)  # counted by reason
+                if why is not None:
+                    if guard.first_report(sysid, addr, why):
+                        detail = guard.describe(sysid, addr, why)
+                        log.warning("%s: %s", v.vehicle_id, detail)
+                        self._notice(v, LinkEvent.DUPLICATE_ID, detail)
+                    continue
+                if tlog is not None:
+                    logged = guard.for_log(raw, msgid)
+                    if logged is not None:
+                        tlog.write(logged)
             if (v.owner_comp != compid or v.owner_addr != addr) and not self._admit(
                 v, msgid, compid, payload, addr, now
             ):
@@ -365,21 +401,13 @@ class LinkCore:
         """A frame of a target system id from a source other than its owner: take ownership,
         flag a duplicate, or ignore another component."""
         claims = self._claims_autopilot(msgid, compid, payload)
-        if v.owner_addr is None or (v.lost and claims):
+        silent = now - v.last_heard
+        if v.owner_addr is None or (claims and v.lost and silent >= self._rebind_s):
             if not claims:
                 self.count("before_autopilot")
                 return False
             first = v.owner_addr is None
-            if not first:
-                self.count("owner_changed")
-                log.warning(
-                    "%s: lost vehicle now heard from %s comp %d (was %s comp %s)",
-                    v.vehicle_id,
-                    addr,
-                    compid,
-                    v.owner_addr,
-                    v.owner_comp,
-                )
+            previous = (v.owner_addr, v.owner_comp)
             v.owner_addr, v.owner_comp = addr, compid
             v.rogues.discard((addr, compid))
             if first:
@@ -387,14 +415,25 @@ class LinkCore:
                     v, LinkEvent.VEHICLE_SEEN, f"system {v.system_id} comp {compid} at {addr}"
                 )
                 self._request_rates(v, now)
+            else:
+                self.count("owner_changed")
+                detail = (
+                    f"from {addr} comp {compid}, a new source (was {previous[0]} comp "
+                    f"{previous[1]}, silent for {silent:.1f} s)"
+                )
+                log.warning("%s: system id %d now %s", v.vehicle_id, v.system_id, detail)
+                v.lost = False
+                self._notice(v, LinkEvent.VEHICLE_BACK, detail)
+                self._request_rates(v, now)  # it may have rebooted
             return True
         if claims:
             key = (addr, compid)
-            if key not in v.rogues:
+            if key not in v.rogues and len(v.rogues) < MAX_ROGUES:
                 v.rogues.add(key)
                 self._counters.duplicate_ids += 1
+                how = "validly signed, " if self.guard.on else ""
                 detail = (
-                    f"system id {v.system_id} also claimed by comp {compid} at {addr}; "
+                    f"system id {v.system_id} also claimed ({how}comp {compid}) at {addr}; "
                     f"keeping comp {v.owner_comp} at {v.owner_addr}"
                 )
                 log.warning("%s: %s", v.vehicle_id, detail)
@@ -518,6 +557,7 @@ class LinkCore:
     ) -> bool:
         if v.owner_addr is None and not self.fixed_peer:
             return False
+        data = self.guard.outgoing(data)
         self._out.append(Transmit(data, (v.owner_addr,), kind, v.vehicle_id, ticket, now))
         return True
 
@@ -526,7 +566,9 @@ class LinkCore:
         if ok:
             self._counters.messages_out += 1
             if self._tlog is not None:
-                self._tlog.write(tx.data)
+                logged = self.guard.for_log(tx.data, tx.data[7] | (tx.data[8] << 8))
+                if logged is not None:
+                    self._tlog.write(logged)
             if tx.kind is TxKind.SETPOINT and tx.vehicle_id is not None:
                 self._vehicles[tx.vehicle_id].setpoints.note_sent(tx.at)
             return

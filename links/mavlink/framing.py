@@ -25,8 +25,10 @@ A frame with an unknown message id cannot be checked; it is skipped whole (count
 ``bad_frames`` and ``unknown_msgid``) when it ends exactly at a frame boundary, else its bytes
 are treated as junk.
 
-Signed frames (MAVLink 2 incompat flag 0x01) are accepted with their signature *unchecked*: this
-link does not sign (see the package docstring); ``signed_unverified`` counts them.
+Signed frames (MAVLink 2 incompat flag 0x01) are passed on with their signature block (the raw
+frame keeps it) and *unchecked* here: the CRC does not cover the signature, so checking it is the
+link core's job when it has a key (:mod:`links.mavlink.signing`). ``signed_unverified`` counts the
+signed frames passed on.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from links.base import (
 from links.clock import Clock, LoopClock
 from links.mavlink.commands import Params
 from links.mavlink.core import CommandDone, LinkCore, LinkNotice, Transmit
-from links.mavlink.options import MavlinkOptions, parse_endpoint
+from links.mavlink.options import MavlinkOptions, parse_endpoint, with_uri_key
 from links.mavlink.transports import Address, Transport, make_transport
 from links.mavlink.vehicle import MavlinkVehicle
 
@@ -42,7 +42,8 @@ class MavlinkLink(Link):
     Args:
         uri: where to connect (see :mod:`links.mavlink.options`).
         targets: the mission's vehicles on this link; each needs a ``system_id``.
-        options: parsed options (``options.clock`` is the clock; default :class:`LoopClock`).
+        options: parsed options (``options.clock`` is the clock; default :class:`LoopClock`);
+            a ``?signing=KEYFILE`` on the URI sets ``signing_key``.
         transport: override the transport chosen from the URI (benches feed bytes directly).
     """
 
@@ -55,8 +56,9 @@ class MavlinkLink(Link):
     ) -> None:
         super().__init__()
         self.uri = uri
-        self.options = options or MavlinkOptions()
         self.endpoint = parse_endpoint(uri)
+        # The URI's ?signing=KEYFILE is read here, once: a bad key file fails the link's creation.
+        self.options = with_uri_key(options or MavlinkOptions(), self.endpoint)
         self._transport = transport if transport is not None else make_transport(self.endpoint)
         self.clock: Clock = self.options.clock or LoopClock()
         self.core = LinkCore(

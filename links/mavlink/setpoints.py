@@ -3,11 +3,15 @@
 The caller's set point goes out at once (lowest latency). Between calls the keep-alive re-sends
 the last set point whenever none went out for about one period of ``control_rate_hz`` (>= 5 Hz),
 so a planner running slower than the autopilot's offboard timeout, or a dropped datagram, does
-not throw the vehicle out of OFFBOARD. The re-sending stops ``keepalive_s`` (1 s by default)
-after the caller's last set point: a planner that died must not be impersonated by the link
-forever; the autopilot's own offboard-loss failsafe (PX4 COM_OF_LOSS_T, ArduPilot GUIDED timeout)
-then takes over. Worst case from the planner's death to the failsafe: keep-alive window + the
-autopilot's timeout.
+not throw the vehicle out of OFFBOARD.
+
+A set point expires ``expire_s`` after the caller gave it (three control periods, at least
+0.3 s): the keep-alive then sends zero velocity, i.e. the vehicle brakes and hovers. That is the
+planner's own assumption (its safety filter checks every command as "this for one period, then
+zero"), so a planner that stalls or dies is never impersonated with a velocity it meant for one
+step. The re-sending stops altogether ``keepalive_s`` (1 s by default) after the caller's last
+set point; the autopilot's own offboard-loss failsafe (PX4 COM_OF_LOSS_T, ArduPilot GUIDED
+timeout) then takes over, and the bus bridge's watchdog holds and lands the vehicle.
 
 While a *forced* zero stream is on (before PX4 OFFBOARD is requested, and while the mode change
 is in flight), zero velocity is re-sent however long it lasts; the keep-alive window starts when
@@ -33,11 +37,16 @@ class SetpointStream:
         vehicle_id: named in the log line when the stream stops.
         control_rate_hz: keep-alive rate, Hz.
         keepalive_s: how long the last set point is re-sent after the caller's last one, s.
+        expire_s: after this long without a new set point the stream sends zero velocity, s
+            (default: three control periods, at least 0.3 s).
     """
 
-    def __init__(self, vehicle_id: str, control_rate_hz: float, keepalive_s: float) -> None:
+    def __init__(self, vehicle_id: str, control_rate_hz: float, keepalive_s: float,
+                 expire_s: float | None = None) -> None:
         self.vehicle_id = vehicle_id
         self.keepalive_s = keepalive_s
+        self.expire_s = max(0.3, 3.0 / control_rate_hz) if expire_s is None else expire_s
+        self.expired = 0  # set points that expired into zero
         self._resend_after_s = 0.8 / control_rate_hz
         self.setpoint: NedVelocity | None = None
         self._user_s = -math.inf
@@ -78,6 +87,10 @@ class SetpointStream:
             )
             self.setpoint = None
             return False
+        elif now - self._user_s > self.expire_s and self.setpoint != (0.0, 0.0, 0.0):
+            self.setpoint = (0.0, 0.0, 0.0)
+            self.expired += 1
+            return True
         return now - self._sent_s >= self._resend_after_s
 
     def note_sent(self, at: float) -> None:

@@ -1,6 +1,13 @@
 """One vehicle of a MAVLink link, as the link core keeps it: who owns its system id, what it
 reported, the set points it follows and the commands in flight to it (pure state: times are
 passed in, seconds on the link's clock).
+
+It also ties the commands to the telemetry: each command's effect (what its autopilot strategy
+expects to see, :meth:`links.mavlink.autopilots.AutopilotStrategy.expectation`) is checked
+against the telemetry received after the command was first sent, whenever a HEARTBEAT,
+EXTENDED_SYS_STATE, LOCAL_POSITION_NED or home position arrives while a command is in flight,
+so that a lost COMMAND_ACK does not fail a command whose effect the vehicle reports
+(:mod:`links.mavlink.commands`).
 """
 
 from __future__ import annotations
@@ -11,7 +18,15 @@ from collections.abc import Hashable
 import numpy as np
 
 from links.base import VehicleTelemetry
-from links.mavlink.commands import Attempt, CommandTracker, Finished
+from links.mavlink.autopilots import Expectation, GenericAutopilot
+from links.mavlink.commands import (
+    Attempt,
+    CommandTracker,
+    Effect,
+    Finished,
+    Params,
+    RetryPolicy,
+)
 from links.mavlink.coordinates import LocalFrame
 from links.mavlink.messages import Inbound, mavlink
 from links.mavlink.options import MavlinkOptions
@@ -21,6 +36,16 @@ from links.mavlink.telemetry import Decoder, RateMeter, TelemetryState
 __all__ = ["Address", "VehicleState"]
 
 Address = Hashable  # where bytes came from or go to, as the transport names it
+MSG = mavlink
+# The telemetry that can show a command's effect, by message id -> what it refreshes.
+_EVIDENCE = {
+    MSG.MAVLINK_MSG_ID_HEARTBEAT: "heartbeat",
+    MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "landed",
+    MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "position",
+    MSG.MAVLINK_MSG_ID_HOME_POSITION: "home",
+    MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "home",
+}
+_NO_STRATEGY = GenericAutopilot()  # arming and take-off mean the same before a HEARTBEAT
 
 
 class VehicleState:
@@ -57,17 +82,65 @@ class VehicleState:
         self.commands = CommandTracker(
             vehicle_id,
             command_out,
-            timeout_s=options.command_timeout_s,
-            retries=options.command_retries,
+            policy=RetryPolicy.from_options(options.command_timeout_s, options.command_retries),
             in_progress_timeout_s=options.in_progress_timeout_s,
+            effects=self._effect_of,
         )
+        # When each kind of evidence last arrived, s (link clock).
+        self._heard: dict[str, float] = dict.fromkeys(_EVIDENCE.values(), -math.inf)
         self.expected_position_hz = options.position_rate_hz
         self._peak_position_hz = 0.0
         self._snapshot: VehicleTelemetry | None = None
         self._snapshot_at = -math.inf
         self._ack = inbound[mavlink.MAVLINK_MSG_ID_COMMAND_ACK]
         self.dispatch: dict[int, Decoder] = self.telemetry.decoders()
+        for msgid, kind in _EVIDENCE.items():
+            self.dispatch[msgid] = self._evidence(self.dispatch[msgid], kind)
         self.dispatch[mavlink.MAVLINK_MSG_ID_COMMAND_ACK] = self._on_command_ack
+
+    def _evidence(self, decode: Decoder, kind: str) -> Decoder:
+        """``decode``, then note when ``kind`` was heard and let the commands in flight see it."""
+        heard = self._heard
+        commands = self.commands
+
+        def decoder(payload: bytes, now: float) -> bool:
+            changed = decode(payload, now)
+            heard[kind] = now
+            if commands.busy():
+                commands.on_telemetry(now)
+            return changed
+
+        return decoder
+
+    def _effect_of(self, command: int, params: Params) -> Effect | None:
+        """The effect of ``command`` as telemetry shows it (None: it cannot)."""
+        t = self.telemetry
+        expectation = (t.strategy or _NO_STRATEGY).expectation(command, params)
+        if expectation is None:
+            return None
+        start_up = float(t.position[2]) if t.position is not None else None
+        return lambda since: self._shows(expectation, since, start_up)
+
+    def _shows(self, e: Expectation, since: float, start_up: float | None) -> bool:
+        """Whether telemetry received after ``since`` (s) shows ``e``; ``start_up`` is the
+        height (m, world up) when the command was first sent."""
+        t, heard = self.telemetry, self._heard
+        if heard["heartbeat"] > since:
+            if e.armed is not None and t.armed == e.armed:
+                return True
+            if t.mode in e.modes:
+                return True
+        if e.landed and heard["landed"] > since and t.landed in e.landed:
+            return True
+        if (
+            e.climb_m is not None
+            and start_up is not None
+            and heard["position"] > since
+            and t.position is not None
+            and float(t.position[2]) - start_up >= e.climb_m
+        ):
+            return True
+        return e.home and heard["home"] > since and t.home_amsl_m is not None
 
     def _on_command_ack(self, payload: bytes, now: float) -> bool:
         v = self._ack.decode(payload)

@@ -6,6 +6,11 @@ sans-IO core (:mod:`links.mavlink.core`); this class asks it for snapshots at th
 hands it set points, and turns the autopilot strategies' intentions (:mod:`.autopilots`) into
 commands that the link (:mod:`links.mavlink.link`) runs. Why the set-point stream is bounded:
 :mod:`links.mavlink.setpoints`. Everything runs on the event loop's thread.
+
+A command returns when the vehicle accepted it, or when its telemetry shows the command's
+effect (the ack was lost, or the vehicle was in that state already), and raises after a bounded
+number of resends at growing intervals (:mod:`links.mavlink.commands`); every command the
+handle sends may be sent twice without harm.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 
 from links.base import CommandError, VehicleHandle, VehicleTelemetry
 from links.mavlink.autopilots import AutopilotStrategy, UnsupportedOperation
+from links.mavlink.commands import CommandStats
 from links.mavlink.messages import mavlink
 from links.mavlink.state import VehicleState
 
@@ -68,6 +74,12 @@ class MavlinkVehicle(VehicleHandle):
     def setpoints_sent(self) -> int:
         return self._state.setpoints.sent
 
+    @property
+    def command_stats(self) -> CommandStats:
+        """Attempts and answers of this vehicle's commands so far (resends, acks, confirmations
+        by telemetry, refusals counted as "already", timeouts)."""
+        return self._state.commands.stats
+
     async def wait_home_amsl(self, timeout_s: float) -> float | None:
         """The home altitude (AMSL, m), waiting up to ``timeout_s`` for it; None if it never
         came."""
@@ -104,7 +116,9 @@ class MavlinkVehicle(VehicleHandle):
 
     async def takeoff(self, altitude_m: float) -> None:
         """Accepted take-off to ``altitude_m`` m above the take-off point (returns on the
-        autopilot's acceptance, not on reaching the altitude: watch telemetry for that)."""
+        autopilot's acceptance, or once telemetry shows the take-off under way: the landed
+        state, PX4's TAKEOFF mode or a 0.1 m climb; not on reaching the altitude: watch
+        telemetry for that)."""
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise CommandError(self.vehicle_id, "takeoff", f"bad altitude {altitude_m!r}")
         await self._strategy_call("takeoff", lambda s: s.takeoff(self, altitude_m))

@@ -16,9 +16,13 @@ import signal
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TextIO
 
 import numpy as np
+
+from links.mavlink.signing import load_key_file
+from sim.trace import TruthTrace
 
 from .swarm import SimSwarm
 
@@ -40,6 +44,9 @@ class SimOptions:
     shared_port: bool = False
     telemetry_hz: float = 50.0
     params: tuple[tuple[str, float], ...] = ()
+    trace: str | None = None  # CSV of the true positions (sim/trace.py)
+    # Key files: none (no signing until SETUP_SIGNING), one for every vehicle, or one each.
+    signing_keys: tuple[str | None, ...] = ()
 
     @classmethod
     def from_namespace(cls, ns: argparse.Namespace) -> SimOptions:
@@ -50,6 +57,8 @@ class SimOptions:
             first_system_id=ns.first_system_id, gcs_host=ns.gcs_host, gcs_port=ns.gcs_port,
             local_host=ns.bind, local_port=ns.local_port, shared_port=ns.shared_port,
             telemetry_hz=ns.telemetry_hz, params=tuple(ns.param or ()),
+            trace=getattr(ns, "trace", None),
+            signing_keys=(ns.signing_key,) if getattr(ns, "signing_key", None) else (),
         )
 
     def start_positions(self) -> np.ndarray:
@@ -109,6 +118,11 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
                         help="all vehicles on one local port and one GCS port")
     parser.add_argument("--telemetry-hz", type=float, default=50.0,
                         help="LOCAL_POSITION_NED and ATTITUDE rate, Hz")
+    parser.add_argument("--trace", metavar="FILE.csv",
+                        help="write the vehicles' true positions (ENU, m) at 50 Hz to FILE")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing key file of every vehicle (gcs keys create): "
+                             "they sign what they send and refuse what is not signed with it")
     parser.add_argument("--param", action="append", type=_param, metavar="NAME=VALUE",
                         help="PX4 parameter for every vehicle, e.g. COM_OF_LOSS_T=1.0")
     return parser
@@ -117,10 +131,13 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
 def _build_swarm(opts: SimOptions) -> SimSwarm:
     positions = opts.start_positions()
     ids = [opts.first_system_id + k for k in range(positions.shape[0])]
+    # KeyFileError is a ValueError: one line, as for any bad option.
+    keys = [load_key_file(k) if k else None for k in opts.signing_keys] or None
     return SimSwarm(
         positions, ids, gcs_host=opts.gcs_host, gcs_base_port=opts.gcs_port,
         local_host=opts.local_host, local_base_port=opts.local_port,
         shared_port=opts.shared_port, telemetry_hz=opts.telemetry_hz, params=dict(opts.params),
+        signing_keys=keys,
     )
 
 
@@ -146,8 +163,13 @@ async def run_sim(
             loop.add_signal_handler(sig, stop.set)
             installed.append(sig)
     swarm = _build_swarm(opts)
+    trace = None
     try:
         await swarm.start()
+        if opts.trace:
+            ids = [opts.first_system_id + k for k in range(len(swarm.true_positions()))]
+            trace = TruthTrace(Path(opts.trace), ids, swarm.true_positions)
+            trace.start()
         # This process is the simulator's: move what exists now (numpy, scipy, pymavlink) out of
         # the collector's reach, so full collections stop pausing the real-time loop (~40 ms).
         if freeze_gc:
@@ -158,9 +180,14 @@ async def run_sim(
         for ep, p in zip(swarm.endpoints(), positions, strict=True):
             where = f"{p[0]:6.2f} {p[1]:6.2f} {p[2]:5.2f}"
             print(f"{ep.system_id:5d}  {ep.local_port:10d}  {where:21s}  {ep.uri}", file=out)
+        prints = sorted({sg.key.fingerprint for sg in swarm.signing if sg.key is not None})
+        if prints:
+            print(f"MAVLink signing on: key {', '.join(prints)}", file=out)
         out.flush()
         await stop.wait()
     finally:
+        if trace is not None:
+            await trace.close()
         await swarm.close()
         for sig in installed:
             loop.remove_signal_handler(sig)

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .signing import VehicleSigning
+
 __all__ = ["DatagramParser", "ParseCounters", "VehicleEncoder"]
 
 GCS_PLACEHOLDER_SYSTEM = 255
@@ -18,12 +20,20 @@ GCS_PLACEHOLDER_SYSTEM = 255
 
 class VehicleEncoder:
     """Packs messages as MAVLink 2 frames sent by one vehicle (system_id, component_id), with
-    that vehicle's own sequence number."""
+    that vehicle's own sequence number; signed by pymavlink when ``signing`` has a key."""
 
-    def __init__(self, system_id: int, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> None:
+    def __init__(
+        self,
+        system_id: int,
+        component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+        signing: VehicleSigning | None = None,
+    ) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.signing = signing
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+        if self.signing is not None:
+            self.signing.configure(self._mav)
         buf = msg.pack(self._mav)
         # pack() takes the sequence number but only send() advances it; we never send().
         self._mav.seq = (self._mav.seq + 1) % 256

@@ -10,6 +10,11 @@ sends to the configured GCS address. Port 0 means "let the OS choose" for the lo
 
 Frames from one socket in one tick go out batched into datagrams of at most ~1.4 kB, as PX4's
 MAVLink module batches its send buffer. Garbage datagrams are counted and dropped.
+
+Signing (``signing_keys``, :mod:`.signing`): a vehicle with a key signs what it sends and acts
+only on frames that pass the link's own rules; it learns where the ground station is only from
+frames it accepted, so an unsigned or forged datagram cannot redirect its telemetry.
+SETUP_SIGNING installs a key (:class:`~sim.mavlink.signing.VehicleSigning`).
 """
 
 from __future__ import annotations
@@ -26,9 +31,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from links.clock import Clock, LoopClock
+from links.mavlink.signing import SigningKey
 
 from .codec import DatagramParser, VehicleEncoder
 from .core import SwarmCore
+from .signing import SETUP_SIGNING, VehicleSigning
 from .vehicle import Px4Vehicle
 
 __all__ = ["Endpoint", "SimSwarm", "SwarmCounters", "port_plan"]
@@ -64,6 +71,7 @@ class SwarmCounters:
     handler_errors: int = 0
     tick_errors: int = 0
     encode_errors: int = 0
+    setup_signing_refused: int = 0  # SETUP_SIGNING not addressed to the vehicle itself
 
 
 def _worth_logging(count: int) -> bool:
@@ -127,6 +135,9 @@ class SimSwarm:
     loop's time (``time.monotonic`` on the default loop); a :class:`~links.clock.ManualClock`
     lets a test move simulated time itself. The clock paces the physics ticks and stamps every
     message handed to the core; sockets stay real.
+
+    ``signing_keys``: one :class:`~links.mavlink.signing.SigningKey` (or None) per vehicle, or
+    one for all; default: no vehicle signs until SETUP_SIGNING gives it a key.
     """
 
     def __init__(
@@ -144,6 +155,7 @@ class SimSwarm:
         physics_hz: float = 200.0,
         tick_hz: float | None = None,
         clock: Clock | None = None,
+        signing_keys: Sequence[SigningKey | None] | None = None,
         **core_options: Any,
     ) -> None:
         self.clock: Clock = clock or LoopClock()
@@ -166,7 +178,17 @@ class SimSwarm:
                                  f"({n} vehicle(s) need one port each from the base port)")
         self._tick = 1.0 / (tick_hz or physics_hz)
         self.counters = SwarmCounters()
-        self._encoders = [VehicleEncoder(sid) for sid in self.core.system_ids]
+        keys = list(signing_keys) if signing_keys is not None else [None]
+        if len(keys) == 1:
+            keys = keys * n
+        if len(keys) != n:
+            raise ValueError(f"signing_keys needs one key per vehicle ({n}) or one for all, "
+                             f"got {len(keys)}")
+        self.signing = [VehicleSigning(k) for k in keys]
+        self._encoders = [
+            VehicleEncoder(sid, signing=sg)
+            for sid, sg in zip(self.core.system_ids, self.signing, strict=True)
+        ]
         self._silent = np.zeros(n, dtype=bool)
         self._sockets: list[_Socket] = []
         self._socket_of: list[_Socket] = []
@@ -258,6 +280,14 @@ class SimSwarm:
     def set_position_lost(self, system_id: int, lost: bool = True) -> None:
         self.core.set_position_lost(self.core.index_of(system_id), lost)
 
+    def signing_counters(self) -> dict[str, int]:
+        """Totals over all vehicles: frames accepted and refused by reason, keys installed."""
+        totals: dict[str, int] = {}
+        for sg in self.signing:
+            for name, value in sg.counters.as_dict().items():
+                totals[name] = totals.get(name, 0) + value
+        return totals
+
     def parse_counters(self) -> dict[str, int]:
         """Totals over all sockets: messages parsed, bad frames, parser resets."""
         totals = {"messages": 0, "bad_frames": 0, "resets": 0}
@@ -294,13 +324,28 @@ class SimSwarm:
         messages = sock.parser.feed(data)
         if not messages:
             return
-        sock.remote = (addr[0], addr[1])
         now = self.clock.now()
         replies: list[tuple[int, mavlink.MAVLink_message]] = []
+        accepted = False
         for msg in messages:
             for i in self._route(sock, live, msg):
+                if not self.signing[i].accept(msg):
+                    continue
+                accepted = True
+                if msg.get_msgId() == SETUP_SIGNING:
+                    self._setup_signing(i, msg)
+                    continue
                 replies.extend((i, r) for r in self.core.receive(i, msg, now))
+        if accepted:  # like PX4, reply to where the ground station last spoke from
+            sock.remote = (addr[0], addr[1])
         self._send(replies)
+
+    def _setup_signing(self, i: int, msg: mavlink.MAVLink_message) -> None:
+        """SETUP_SIGNING for vehicle ``i``: only addressed to it, never broadcast (the spec)."""
+        if msg.target_system != self.core.system_ids[i]:
+            self.counters.setup_signing_refused += 1
+            return
+        self.signing[i].setup(msg)
 
     def _route(self, sock: _Socket, live: list[int], msg: mavlink.MAVLink_message) -> list[int]:
         if not self.shared_port:

@@ -116,10 +116,14 @@ def test_vehicle_removed_mid_flight_others_reform() -> None:
 
 
 def test_live_goal_change_is_flown() -> None:
+    # The live goal replaces the goal flown at 15 s; the mission's other goal follows. Every
+    # goal flown is reached, but one of the mission's was not flown: not "completed".
     mission = parse_mission(_reversal_mission())
     res = simulate(mission, SimOptions(goal_changes={15.0: (6.0, 6.5, 1.0)}))
-    assert res.summary.as_dict()["completed"]
-    assert res.summary.as_dict()["goals_total"] == 2
+    s = res.summary.as_dict()
+    assert s["outcome"] == "live goals" and not s["completed"]
+    assert s["goals_total"] == 2 and s["goals_reached"] == 1 and s["mission_goals_skipped"] == 1
+    assert [(g["position"], g["reached"]) for g in s["live_goals"]] == [([6.0, 6.5, 1.0], True)]
 
 
 def test_mission_that_cannot_finish_exits_nonzero(tmp_path: Path) -> None:

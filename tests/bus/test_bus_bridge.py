@@ -27,9 +27,12 @@ KEYS = KeySpace.for_mission("test")
 
 
 async def _setpoint_until_applied(handle, vehicle, velocity):
-    """Stream a set point until the vehicle has it (the first ones may precede discovery)."""
+    """Stream a set point until the vehicle has it (the first ones may precede discovery).
+    The vehicle keeps reporting: the link side flies only set points computed from fresh
+    telemetry."""
 
     def sent_and_applied():
+        vehicle.report([1.0, 1.0, 1.0])
         handle.set_velocity(np.array(velocity))
         return vehicle.last_velocity is not None and np.allclose(vehicle.last_velocity, velocity)
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from gcs.bus.guard import GuardSettings
 from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
 from gcs.bus.planner_side import PlannerBus
@@ -107,7 +108,9 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
             sessions.append(hostile)
             link = MemoryLink(["v1"])
             goals, lands = [], []
-            bridge = LinkBridge(link_s, link, KEYS)
+            # The marker set point is valid and names the bridge's newest sample; the garbage
+            # burst may take longer than the default freshness bound to go through.
+            bridge = LinkBridge(link_s, link, KEYS, guard=GuardSettings(max_age_s=60.0))
             planner = PlannerBus(
                 planner_s,
                 KEYS,
@@ -142,6 +145,9 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
             await wait_until(lambda: bridge.pending_states == 0)
             last = link.vehicle("v1").telemetry().stamp_s
             await wait_until(lambda: model.states["v1"].stamp_s == last)
+            # ... and the planner has it too: the state marker continues the bridge's stream.
+            await wait_until(lambda: (st := planner.fleet.handles["v1"].state) is not None
+                             and st.stamp_s == last)
 
             # Publish garbage then a marker on each key, once someone listens there.
             for name, key in KEY_OF.items():
@@ -149,7 +155,16 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
                     key, congestion_control=zenoh.CongestionControl.BLOCK
                 )
                 await wait_until(lambda pub=pub: pub.matching_status.matching)
-                valid = encode(VALID[name])
+                marker = VALID[name]
+                if name == "setpoint":
+                    marker = marker.model_copy(
+                        update={"state_seq": planner.fleet.handles["v1"].state.seq})
+                if name == "state":  # the bridge's stream continued (gcs.bus.trust): believed
+                    # A few numbers ahead: the bridge may still republish its last snapshot
+                    # (a link event) meanwhile, which must not make the marker a replay.
+                    seq = planner.fleet.handles["v1"].state.seq + 10
+                    marker = marker.model_copy(update={"source": bridge.name, "seq": seq})
+                valid = encode(marker)
                 for g in _garbage(valid):
                     pub.put(g)
                 pub.put(valid)

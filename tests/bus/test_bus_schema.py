@@ -282,6 +282,7 @@ STATUS_WIRE_NAMES = {
     "lowest_separation_m": "lowest_separation_m",
     "allocation": "allocation",
     "message": "detail",
+    "goal_source": "goal_source",
 }
 
 
@@ -307,6 +308,7 @@ statuses = st.builds(
     lowest_separation_m=metres,
     allocation=st.dictionaries(ids, st.integers(0, 1000), max_size=5),
     message=texts,
+    goal_source=st.text(max_size=64),
 )
 
 

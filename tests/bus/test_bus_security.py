@@ -3,7 +3,8 @@ examples hold on loopback: only the planner may publish set points or send vehic
 
 The router runs in this process (a zenoh session in router mode) from the example file, with
 only its listen endpoint and file paths overridden; the planner, the link and an operator are
-clients configured from the example client files.
+clients configured from the example client files. Every rule of the policies, tried by each
+identity it forbids: tests/bus/test_bus_acl_rules.py.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
-import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
@@ -38,6 +38,7 @@ from links.base import CommandError
 from links.memory import MemoryLink
 from tests.support.aio import run
 from tests.support.bus import ADMIN, wait_until
+from tests.support.zenoh_security import make_pki
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -165,52 +166,9 @@ def test_usrpwd_and_acl_only_the_planner_commands():
         router.close()
 
 
-def _make_pki(d: Path) -> None:
-    def ssl(*args: str) -> None:
-        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
-
-    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
-    ssl(
-        "req",
-        "-x509",
-        *ec,
-        "-keyout",
-        "ca.key",
-        "-out",
-        "ca.pem",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=swarm-test-ca",
-    )
-    for name in ("router", "planner", "link-1", "operator"):
-        ssl("req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}")
-        (d / f"{name}.ext").write_text(
-            "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
-            "keyUsage=digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n"
-        )
-        ssl(
-            "x509",
-            "-req",
-            "-in",
-            f"{name}.csr",
-            "-CA",
-            "ca.pem",
-            "-CAkey",
-            "ca.key",
-            "-CAcreateserial",
-            "-out",
-            f"{name}.pem",
-            "-days",
-            "2",
-            "-extfile",
-            f"{name}.ext",
-        )
-
-
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
 def test_mtls_and_acl_by_certificate_name(tmp_path):
-    _make_pki(tmp_path)
+    make_pki(tmp_path)
     tls = "transport/link/tls/"
     router = open_session(
         SessionOptions(

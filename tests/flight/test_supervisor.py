@@ -75,7 +75,7 @@ def test_phases_run_in_order_and_every_phase_is_observed(tmp_path: Path) -> None
 
 def test_land_request_lands_before_the_last_goal() -> None:
     mission = load_mission(SHORT)
-    requests = OperatorRequests(mission.arena)
+    requests = OperatorRequests(mission)
     sup, world = _supervisor(mission, requests=requests)
     world.at(8.0, requests.request_land)
     summary = asyncio.run(sup.run()).as_dict()
@@ -86,13 +86,21 @@ def test_land_request_lands_before_the_last_goal() -> None:
 
 
 def test_live_goal_replaces_the_current_one() -> None:
+    # The live goal replaces the first mission goal, which is then never flown: the summary
+    # says so, and the mission is not completed although every goal flown last was reached.
     mission = load_mission(SHORT)
     sup, world = _supervisor(mission)
     goal = np.array([1.5, 2.5, 1.0])
-    world.at(6.0, lambda: sup.request_goal(goal))
+    world.at(6.0, lambda: sup.request_goal(goal, "alice@ops"))
     summary = asyncio.run(sup.run()).as_dict()
-    assert summary["completed"]
-    assert any(np.allclose(g, goal) for g in sup.tracker.goals)
+    assert not summary["completed"] and summary["outcome"] == "live goals"
+    assert summary["goals_total"] == 2 and summary["goals_reached"] == 1
+    assert summary["mission_goals_skipped"] == 1
+    (live,) = summary["live_goals"]
+    assert live["sender"] == "alice@ops" and live["position"] == [1.5, 2.5, 1.0]
+    assert live["accepted"] and live["reached"] and live["replaced"] == "mission goal 1"
+    assert 6.0 <= live["flown_from_s"] < live["reached_s"]
+    assert "live goals" in sup.status.message and sup.status.phase == Phase.DONE
 
 
 def test_lost_vehicle_leaves_the_formation_and_the_rest_finish() -> None:
@@ -115,7 +123,7 @@ def test_out_of_time_aborts_with_the_reason_and_lands() -> None:
 
 @pytest.mark.parametrize("goal", [[float("nan"), 1.0, 1.0], [100.0, 1.0, 1.0], [1.0, 2.0]])
 def test_operator_goals_that_cannot_be_flown_are_refused(goal: list[float]) -> None:
-    requests = OperatorRequests(load_mission(SHORT).arena)
+    requests = OperatorRequests(load_mission(SHORT))
     with pytest.raises(ValueError, match="goal"):
         requests.request_goal(goal)
     assert requests.take_goal() is None

@@ -179,7 +179,9 @@ def test_command_is_resent_after_each_timeout_until_answered() -> None:
     core.tick(1.49)
     assert len(wire.collect().commands(ARM)) == 1  # not yet
     core.tick(1.5)
-    core.tick(2.0)
+    core.tick(2.0)  # the second wait is longer (backoff x1.5): 0.75 s
+    assert [m.confirmation for m in wire.collect().commands(ARM)] == [0, 1]
+    core.tick(2.25)
     assert [m.confirmation for m in wire.collect().commands(ARM)] == [0, 1, 2]
     core.receive_datagram(ap.ack(ARM, ACCEPTED), HOME, 2.1)
     assert wire.collect().done == {ticket: None}
@@ -187,7 +189,7 @@ def test_command_is_resent_after_each_timeout_until_answered() -> None:
     assert len(wire.collect().commands(ARM)) == 3  # answered: never sent again
 
 
-def test_command_times_out_after_one_plus_retries_attempts() -> None:
+def test_command_times_out_at_its_deadline_after_growing_waits() -> None:
     core = make_core(command_timeout_s=0.2, command_retries=2)
     wire = Wire(core)
     ap = Autopilot(1)
@@ -195,18 +197,22 @@ def test_command_times_out_after_one_plus_retries_attempts() -> None:
     seen(core, wire, ap, 0.0)
     answer_rate_requests(core, wire, ap, 0.0)
     ticket = core.send_command("a", ARM, PARAMS, 10.0)
-    for t in (10.2, 10.4):
-        core.tick(t)
+    schedule = core.vehicle("a").commands.policy.schedule()  # 0, 0.2, 0.5, 0.95, ... 10
+    assert schedule[:4] == pytest.approx([0.0, 0.2, 0.5, 0.95])
+    for t in schedule[1:-1]:
+        core.tick(10.0 + t)
     wire.collect()
-    assert [m.confirmation for m in wire.commands(ARM)] == [0, 1, 2] and ticket not in wire.done
-    core.tick(10.6)
+    sends = len(schedule) - 1
+    assert [m.confirmation for m in wire.commands(ARM)] == list(range(sends))
+    assert ticket not in wire.done
+    core.tick(10.0 + schedule[-1])
     err = wire.collect().done[ticket]
     assert isinstance(err, CommandTimeout)
     assert (err.vehicle_id, err.command) == ("a", "MAV_CMD_COMPONENT_ARM_DISARM")
-    assert "no answer after 3 attempts" in err.result
-    for t in (11.0, 20.0):
+    assert f"no answer after {sends} attempts in 10.0 s" in err.result
+    for t in (21.0, 30.0):
         core.tick(t)
-    assert len(wire.collect().commands(ARM)) == 3
+    assert len(wire.collect().commands(ARM)) == sends
 
 
 def test_refusal_and_in_progress() -> None:
@@ -328,7 +334,7 @@ def test_link_loss_after_the_timeout_and_back_after() -> None:
 
 
 def test_lost_vehicle_may_be_taken_over_by_a_new_source() -> None:
-    core = make_core(loss_timeout_s=1.0)
+    core = make_core(loss_timeout_s=1.0, owner_rebind_s=1.0)
     wire = Wire(core)
     ap = Autopilot(1)
     core.start(0.0)
@@ -403,9 +409,15 @@ def test_setpoint_keepalive_is_bounded() -> None:
     while t < 3.0:
         t = round(t + 0.1, 2)
         core.tick(t)
-    times = [m.time_boot_ms for m in wire.collect().of("SET_POSITION_TARGET_LOCAL_NED")]
+    sent = wire.collect().of("SET_POSITION_TARGET_LOCAL_NED")
+    times = [m.time_boot_ms for m in sent]
     # Re-sent every control period while the window (0.65 s after the last set point) is open.
     assert times == [1000, 1100, 1200, 1300, 1400, 1500, 1600]
+    # ... but as the caller's velocity only until it expires (3 periods, at least 0.3 s): then
+    # zero, the planner's own braking assumption.
+    v = {m.time_boot_ms: (m.vx, m.vy, m.vz) for m in sent}
+    assert all(v[t] == (2.0, 1.0, -3.0) for t in (1000, 1100, 1200))
+    assert all(v[t] == (0.0, 0.0, 0.0) for t in (1400, 1500, 1600))
     assert core.vehicle("a").setpoints.setpoint is None and core.vehicle("a").setpoints.sent == 7
     # Garbage is ignored, never raised.
     core.set_velocity("a", np.array([np.nan, 0.0, 0.0]), 3.0)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import itertools
 import os
 import random
@@ -205,6 +206,15 @@ def make_link(targets, uri: str = "udpin://127.0.0.1:0", **options) -> MavlinkLi
     opts = dict(FAST)
     opts.update(options)
     return open_mavlink_link(uri, targets, **opts)
+
+
+def short_deadline(link: MavlinkLink, deadline_s: float) -> int:
+    """Give every vehicle of ``link`` a command deadline of ``deadline_s`` (the default, 10 s,
+    is for lossy links, not for tests in real time); returns the attempts before a timeout."""
+    for vid in link.core.vehicle_ids():
+        tracker = link.core.vehicle(vid).commands
+        tracker.policy = dataclasses.replace(tracker.policy, deadline_s=deadline_s)
+    return len(tracker.policy.schedule()) - 1
 
 
 class Recorder:
@@ -407,12 +417,14 @@ def test_command_results_retries_and_progress() -> None:
                 "MAV_RESULT_DENIED",
             )
             assert not isinstance(err.value, CommandTimeout)
-            # Never answered: a timeout after 1 + retries attempts.
+            # Never answered: a timeout at the deadline, after growing waits.
+            attempts = short_deadline(link, 1.0)  # 0, 0.2, 0.5 s; timeout at 1.0 s
             before = len(peer.commands(arm))
-            peer.acks[arm] = [None] * 3
-            with pytest.raises(CommandTimeout):
+            peer.acks[arm] = [None] * 100
+            with pytest.raises(CommandTimeout) as err:
                 await h.disarm()
-            await until(lambda: len(peer.commands(arm)) - before == 3)
+            assert f"no answer after {attempts} attempts" in err.value.result
+            await until(lambda: len(peer.commands(arm)) - before == attempts)
             # IN_PROGRESS: no resend while the vehicle works, then ACCEPTED.
             land = mavlink.MAV_CMD_NAV_LAND
             peer.acks[land] = ["progress"]
@@ -427,16 +439,20 @@ def test_commands_to_different_vehicles_do_not_block_each_other() -> None:
         link = make_link([LinkTarget("a", 1), LinkTarget("b", 2)], command_timeout_s=1.0)
         pa, pb = Peer(1), Peer(2)
         arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        short_deadline(link, 3.0)
         async with link, udp_peer(pa, link.local_address), udp_peer(pb, link.local_address):
             va, vb = link.vehicles()["a"], link.vehicles()["b"]
             await until(lambda: va.connected() and vb.connected())
-            pa.acks[arm] = [None] * 3  # a never answers
+            pa.acks[arm] = [None] * 100  # a never answers
             slow = asyncio.create_task(va.arm())
             await until(lambda: pa.commands(arm))
             await vb.arm()  # b's answer comes back while a's command is still waiting
             assert not slow.done() and pb.armed
             # And on one vehicle, an emergency stop does not queue behind a stuck mode change.
-            pb.acks[mavlink.MAV_CMD_DO_SET_MODE] = [None] * 3
+            pb.acks[mavlink.MAV_CMD_DO_SET_MODE] = [None] * 100
+            # (Out of HOLD first: a vehicle that reports HOLD already would answer hold().)
+            pb.custom_mode = px4_custom_mode(3)
+            await until(lambda: vb.telemetry().mode == "POSCTL")
             stuck = asyncio.create_task(vb.hold())
             await until(lambda: pb.commands(mavlink.MAV_CMD_DO_SET_MODE))
             await vb.emergency_stop()
@@ -610,7 +626,9 @@ def test_setpoint_keepalive_is_bounded() -> None:
             assert h.setpoints_sent == sent and not h.streaming()
             sps = "SET_POSITION_TARGET_LOCAL_NED"
             await until(lambda: len(peer.sent_of(sps)) == sent, what="every set point to arrive")
-            assert all(m.vx == 0.5 for m in peer.sent_of(sps))  # north, as set
+            # North as set, until the set point expired (0.3 s): then zero, never anything else.
+            vx = [m.vx for m in peer.sent_of(sps)]
+            assert vx[:3] == [0.5] * 3 and vx[-1] == 0.0 and set(vx) == {0.5, 0.0}
 
     run(scenario())
 

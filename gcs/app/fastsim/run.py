@@ -16,6 +16,7 @@ unfiltered. The figures are taken on the true positions at every dynamics step.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
@@ -34,13 +35,14 @@ from gcs.app.fastsim.world import (
 )
 from gcs.app.faults import FaultInjector
 from gcs.estimation import SwarmEstimator
+from gcs.flight.requests import GoalRefused
 from gcs.flight.steplog import StepLogWriter, mission_header
 from gcs.flight.supervisor import FlightRules, MissionAborted, Supervisor
 from gcs.flight.verdict import SafetyJudge
 from gcs.mission import Mission
 from gcs.mission.status import MissionStatus, MissionSummary
 
-__all__ = ["SimOptions", "SimResult", "simulate"]
+__all__ = ["SimOptions", "SimResult", "SimulationInterrupted", "simulate"]
 
 ProgressFn = Callable[[dict[str, Any]], None]
 
@@ -66,6 +68,16 @@ class SimResult:
     summary: MissionSummary
     positions: np.ndarray  # final true positions of the remaining vehicles
     ids: list[str]
+
+
+class SimulationInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`simulate` once the swarm was landed; ``result`` is the run so far
+    (its summary says ``interrupted: true``). A KeyboardInterrupt, so whatever ran the
+    simulation (a batch) stops as it would have."""
+
+    def __init__(self, result: SimResult) -> None:
+        super().__init__("interrupted")
+        self.result = result
 
 
 # Fast time decides take-off on the true altitude, so it can ask for more than live flight.
@@ -110,10 +122,16 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
     for t, vid in sorted(opts.removals.items()):
         world.at(t, lambda vid=vid: world.remove(vid))
     for t, g in sorted(opts.goal_changes.items()):
-        world.at(t, lambda g=g: sup.request_goal(np.asarray(g, dtype=float)))
+        world.at(t, lambda g=g: _live_goal(sup, g))
     wall0 = time.perf_counter()
+    interrupted = False
     try:
         asyncio.run(sup.run())
+    except KeyboardInterrupt:
+        # asyncio.run turns Ctrl-C into a cancellation: the supervisor landed everyone first.
+        interrupted = True
+        sup.tracker.interrupted = True
+        sup.tracker.failure = sup.tracker.failure or "interrupted"
     finally:
         if writer:
             writer.close()
@@ -125,7 +143,10 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
         control_rate_hz=mission.control.rate_hz,
         dynamics_hz=round(1.0 / world.dt, 1),
     )
-    return SimResult(summary, world.state.position.copy(), list(world.ids))
+    result = SimResult(summary, world.state.position.copy(), list(world.ids))
+    if interrupted:
+        raise SimulationInterrupted(result)
+    return result
 
 
 class _Progress:
@@ -139,3 +160,9 @@ class _Progress:
         self.fn({"t": self.world.t, "phase": st.phase.value, "goal": st.goal_index,
                  "goals_total": st.goals_total, "min_separation": st.lowest_separation_m,
                  "formation_error": st.formation_error_m})
+
+
+def _live_goal(sup: Supervisor, goal: tuple[float, float, float]) -> None:
+    """A scripted live goal; one the checks refuse is in the summary's ``live_goals``."""
+    with contextlib.suppress(GoalRefused):
+        sup.request_goal(np.asarray(goal, dtype=float), sender="simulate")

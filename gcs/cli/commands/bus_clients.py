@@ -5,20 +5,23 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import getpass
+import socket
 from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
 import pydantic
 
 from gcs.bus.clients import (
+    GoalUnanswered,
     NoListener,
     StatusUnavailable,
     query_status,
     request_land,
-    send_goal,
+    submit_goal,
 )
 from gcs.bus.keys import KeySpace
-from gcs.bus.session import BusConfigError
+from gcs.bus.session import BusConfigError, SessionOptions
 from gcs.bus.watch import watch as watch_bus
 from gcs.cli.commands.live import key_space, session_options, until_signal
 from gcs.cli.commands.missions import load_mission_file
@@ -44,7 +47,7 @@ def _run_client(coro_fn: Callable[[], Awaitable[T]]) -> T | None:
         return asyncio.run(until_signal(coro_fn))
     except asyncio.CancelledError:
         return None
-    except (NoListener, StatusUnavailable, BusConfigError) as exc:
+    except (NoListener, StatusUnavailable, GoalUnanswered, BusConfigError) as exc:
         raise UserError(str(exc)) from None
 
 
@@ -57,17 +60,47 @@ def watch(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
-def goal(args: argparse.Namespace) -> int:
-    """Send the live goal (x, y, z m, world ENU); a position the schema refuses is a UserError."""
-    keys = _client_keys(args)
+def default_sender() -> str:
+    """``user@host``, as far as the system says (``gcs goal --sender`` overrides it)."""
     try:
-        sent = _run_client(lambda: send_goal(session_options(args, _CLIENT_WAIT_S), keys,
-                                             args.x, args.y, args.z))
+        user = getpass.getuser()
+    except Exception:  # no login name in the environment or the password database
+        user = "unknown"
+    return f"{user}@{socket.gethostname() or 'localhost'}"[:64]
+
+
+def _where(options: SessionOptions) -> str:
+    """The endpoint a client reaches, for messages."""
+    if options.config_file is not None:
+        return f"the bus of {options.config_file}"
+    return ", ".join(options.connect) or "the local bus"
+
+
+def goal(args: argparse.Namespace) -> int:
+    """Ask the planner to fly the live goal (x, y, z m, world ENU) and print its answer:
+    :attr:`ExitCode.OK` if accepted; refused (with the reason), no planner, or a position the
+    schema refuses is a UserError."""
+    keys = _client_keys(args)
+    sender = (args.sender if args.sender is not None else default_sender()).strip()
+    if not sender or len(sender) > 64:
+        raise UserError("--sender: expected 1-64 characters")
+    options = session_options(args, _CLIENT_WAIT_S)
+    point = f"[{args.x:g}, {args.y:g}, {args.z:g}]"
+    try:
+        answer = _run_client(lambda: submit_goal(options, keys, args.x, args.y, args.z,
+                                                 sender=sender, timeout_s=_CLIENT_WAIT_S))
     except pydantic.ValidationError:
-        raise UserError(f"goal ({args.x}, {args.y}, {args.z}) is not a valid position") from None
-    if sent is None:
+        raise UserError(f"goal {point} is not a valid position (three finite numbers, "
+                        "m)") from None
+    except UserError as exc:
+        where = _where(options)
+        via = "" if where in str(exc) else f" (via {where})"
+        raise UserError(f"goal {point} not sent: {exc}{via}") from None
+    if answer is None:
         return ExitCode.INTERRUPTED
-    print(f"goal {list(sent.position)} sent on {keys.goal}")
+    if not answer.accepted:
+        raise UserError(f"refused by the planner: {answer.reason}")
+    print(f"goal {point} accepted by the planner on {keys.goal} (sender {answer.source})")
     return ExitCode.OK
 
 

@@ -29,9 +29,9 @@ from gcs.app.batch.folder import FolderError
 from gcs.app.batch.generator import Template, load_template
 from gcs.app.batch.progress import BatchProgress
 from gcs.app.batch.table import print_report
-from gcs.app.fastsim import SimOptions, simulate
+from gcs.app.fastsim import SimOptions, SimulationInterrupted, simulate
 from gcs.cli.commands.missions import load_mission_file
-from gcs.cli.common import UserError, mission_exit
+from gcs.cli.common import ExitCode, UserError, mission_exit
 from gcs.cli.display import SimProgress, print_summary
 from gcs.mission import MissionError, MissionSummary
 
@@ -67,17 +67,25 @@ def run(args: argparse.Namespace) -> int:
     if given:
         raise UserError(f"{given[0]} is an option of --batch, not of --mission")
     mission = load_mission_file(args.mission)
+    interrupted = False
     with SimProgress(enabled=not args.quiet, goals=len(mission.goals.points)) as progress:
-        result = simulate(mission, SimOptions(
-            dynamics_hz=args.dynamics_hz,
-            log_path=Path(args.log) if args.log else None,
-            freeze_allocation=args.freeze_allocation,
-            progress=progress.update,
-        ))
+        try:
+            result = simulate(mission, SimOptions(
+                dynamics_hz=args.dynamics_hz,
+                log_path=Path(args.log) if args.log else None,
+                freeze_allocation=args.freeze_allocation,
+                progress=progress.update,
+            ))
+        except SimulationInterrupted as stop:  # Ctrl-C: the swarm was landed first
+            result, interrupted = stop.result, True
     s = result.summary
     write_summary(args.summary, s)
     if not args.quiet:
         print_summary(s)
+    if interrupted:
+        print("gcs: interrupted; every vehicle was landed"
+              + (f"; summary in {args.summary}" if args.summary else ""), file=sys.stderr)
+        return ExitCode.INTERRUPTED
     return mission_exit(s.completed, s.safe)
 
 

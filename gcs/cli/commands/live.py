@@ -13,22 +13,44 @@ from pathlib import Path
 from typing import TypeVar
 
 from gcs.bus.keys import KeySpace
-from gcs.bus.session import SessionOptions, endpoints_arg
+from gcs.bus.session import LOCAL_ENDPOINT, SessionOptions, endpoints_arg
+from gcs.cli.common import UserError
 
-__all__ = ["key_space", "quiet_logging", "session_options", "until_signal"]
+__all__ = ["default_endpoint", "key_space", "quiet_logging", "session_options", "until_signal"]
 
 T = TypeVar("T")
 
 
-def session_options(args: argparse.Namespace, wait_s: float = 30.0) -> SessionOptions:
+def default_endpoint(args: argparse.Namespace) -> bool:
+    """True if no bus option was given (``--zenoh-config``, ``--connect``, ``--listen``,
+    ``--no-listen``): the command then uses :data:`~gcs.bus.session.LOCAL_ENDPOINT`."""
+    return not (args.zenoh_config or args.connect or args.listen
+                or getattr(args, "no_listen", False))
+
+
+def session_options(args: argparse.Namespace, wait_s: float = 30.0, *,
+                    default: str = "connect") -> SessionOptions:
     """Session options from the bus arguments (``--zenoh-config``, ``--connect``, ``--listen``).
+
+    With none of them, ``default`` says what the command does on
+    :data:`~gcs.bus.session.LOCAL_ENDPOINT` (loopback): ``"listen"`` (``gcs start``) or
+    ``"connect"`` (every other command), so that local tools reach a local mission with no
+    flags. ``--no-listen`` (``gcs start`` only) keeps the bus inside the process.
 
     A process that only connects (no listen endpoint, no config file) is a zenoh *client* of the
     one it connects to, waiting up to ``wait_s`` (s) for it: a peer without a listening endpoint
     cannot be reached by other peers, and peers do not forward between peers, while a peer or
     router does route for its clients.
     """
+    if getattr(args, "no_listen", False) and (args.listen or args.connect or args.zenoh_config):
+        raise UserError("--no-listen keeps the bus inside this process: it cannot go with "
+                        "--listen, --connect or --zenoh-config")
     connect, listen = endpoints_arg(args.connect), endpoints_arg(args.listen)
+    if default_endpoint(args):
+        if default == "listen":
+            listen = (LOCAL_ENDPOINT,)
+        else:
+            connect = (LOCAL_ENDPOINT,)
     client = bool(connect and not listen and not args.zenoh_config)
     # A client waits for the process it connects to (components may start in any order; the
     # one-shot tools wait less).

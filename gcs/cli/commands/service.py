@@ -4,18 +4,32 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from gcs.app.service import LinkConfigError, ServiceOptions, open_links, run_service
+from gcs.app.guarding import link_guard
+from gcs.app.service import (
+    LinkConfigError,
+    ServiceOptions,
+    SummaryError,
+    open_links,
+    run_service,
+)
 from gcs.bus.link_bridge import LinkBridge
-from gcs.bus.session import BusConfigError, open_session_async
-from gcs.cli.commands.live import key_space, quiet_logging, session_options, until_signal
+from gcs.bus.session import BusConfigError, EndpointInUse, open_session_async
+from gcs.cli.commands.live import (
+    default_endpoint,
+    key_space,
+    quiet_logging,
+    session_options,
+    until_signal,
+)
 from gcs.cli.commands.missions import load_mission_file
 from gcs.cli.common import ExitCode, UserError, mission_exit
 from gcs.cli.display import LiveStatus, print_summary
-from gcs.mission import Mission, MissionError, VehicleSpec, parse_mission
+from gcs.mission import Mission, MissionError, MissionSummary, VehicleSpec, parse_mission
 
 __all__ = ["link", "start"]
 
@@ -24,22 +38,40 @@ def start(args: argparse.Namespace) -> int:
     """Fly the mission with the live display; :attr:`ExitCode.OK` if it completed."""
     quiet_logging(args.verbose)
     mission = load_mission_file(args.mission)
+    finished: list[MissionSummary] = []  # the summary, also of a run Ctrl-C interrupted
     with LiveStatus(not args.quiet, mission.name, len(mission.vehicle_list())) as live:
         opts = ServiceOptions(
+            on_summary=finished.append,
             sim=args.sim,
             summary_path=Path(args.summary) if args.summary else None,
             log_path=Path(args.log) if args.log else None,
             tlog_path=Path(args.tlog) if args.tlog else None,
-            bus=session_options(args), prefix=args.prefix, planner_only=args.planner_only,
-            on_status=live.status, on_event=live.event,
+            bus=session_options(args, default="listen"), prefix=args.prefix,
+            planner_only=args.planner_only, on_status=live.status, on_event=live.event,
+            # A taken default port does not stop a mission that flies its own links; a planner
+            # alone is useless without its endpoint (its links would find another one there).
+            listen_optional=default_endpoint(args) and not args.planner_only,
+            on_notice=lambda line: print(f"gcs start: {line}", file=sys.stderr, flush=True),
         )
+        interrupted = False
         try:
             summary = asyncio.run(until_signal(lambda: run_service(mission, opts)))
         except asyncio.CancelledError:
-            print("gcs: interrupted; every vehicle was told to land", file=sys.stderr)
-            return ExitCode.INTERRUPTED
+            interrupted = True
+        except SummaryError as exc:
+            raise UserError(str(exc)) from None
+        except EndpointInUse as exc:
+            raise UserError(f"{exc}: choose another port with --listen tcp/127.0.0.1:PORT"
+                            + ("" if args.planner_only else ", or --no-listen")) from None
         except (OSError, LinkConfigError, BusConfigError) as exc:
             raise UserError(f"cannot open a link or the bus: {exc}") from None
+    if interrupted:
+        # Everyone was told to land first; the summary (interrupted: true) was written.
+        if finished and not args.quiet:
+            print_summary(finished[-1])
+        saved = f"; summary in {args.summary}" if finished and args.summary else ""
+        print(f"gcs: interrupted; every vehicle was told to land{saved}", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     if not args.quiet:
         print_summary(summary)
     return mission_exit(summary.completed, summary.safe)
@@ -70,12 +102,32 @@ def _targets(args: argparse.Namespace) -> tuple[Mission, list[VehicleSpec]]:
                 raise UserError(f"--vehicle {item}: system id must be an integer")
             entry["system_id"] = int(sysid)
         vehicles.append(entry)
+    doc: dict[str, Any] = {"name": args.mission_name, "vehicles": vehicles}
+    if args.v_max is not None:
+        doc["gains"] = {"v_max": args.v_max}
+    if args.arena:
+        lo, hi = _corners(args.arena)
+        doc["arena"] = {"origin": lo, "size": [b - a for a, b in zip(lo, hi, strict=True)]}
+        doc["goals"] = {"points": [[(a + b) / 2 for a, b in zip(lo, hi, strict=True)]]}
+    else:
+        doc["goals"] = {"points": [[1.0, 1.0, 1.0]]}
     try:
-        mission = parse_mission({"name": args.mission_name, "vehicles": vehicles,
-                                 "goals": {"points": [[1.0, 1.0, 1.0]]}}, "--uri/--vehicle")
+        mission = parse_mission(doc, "--uri/--vehicle/--arena/--v-max")
     except MissionError as exc:
         raise UserError(str(exc)) from None
     return mission, mission.vehicle_list()
+
+
+def _corners(text: str) -> tuple[list[float], list[float]]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 6 or not all(math.isfinite(x) for x in v) or not all(
+            v[i] < v[i + 3] for i in range(3)):
+        raise UserError(f"--arena {text}: expected X0,Y0,Z0,X1,Y1,Z1 in m with X0<X1, Y0<Y1, "
+                        "Z0<Z1")
+    return v[:3], v[3:]
 
 
 def link(args: argparse.Namespace) -> int:
@@ -89,10 +141,12 @@ def link(args: argparse.Namespace) -> int:
         try:
             sub = mission.model_copy(update={"vehicles": specs})
             async with open_links(sub, force_sim=args.sim) as (handles, links):
-                bridge = LinkBridge(session, links, keys, name=args.name)
+                guard = link_guard(mission, room=bool(args.mission or args.arena))
+                bridge = LinkBridge(session, links, keys, name=args.name, guard=guard)
                 await bridge.start()
-                print(f"gcs link: serving {', '.join(handles)} on {keys.prefix}; Ctrl-C stops",
-                      flush=True)
+                env = guard.envelope.describe() if guard.envelope else "none"
+                print(f"gcs link: serving {', '.join(handles)} on {keys.prefix} (envelope: "
+                      f"{env}); Ctrl-C stops", flush=True)
                 try:
                     await asyncio.Event().wait()
                 finally:
