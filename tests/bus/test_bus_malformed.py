@@ -149,6 +149,8 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
             await wait_until(lambda: (st := planner.fleet.handles["v1"].state) is not None
                              and st.stamp_s == last)
 
+            real_seq = planner.fleet.handles["v1"].state.seq  # the bridge's last sample
+
             # Publish garbage then a marker on each key, once someone listens there.
             for name, key in KEY_OF.items():
                 pub = hostile.declare_publisher(
@@ -156,13 +158,12 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
                 )
                 await wait_until(lambda pub=pub: pub.matching_status.matching)
                 marker = VALID[name]
-                if name == "setpoint":
-                    marker = marker.model_copy(
-                        update={"state_seq": planner.fleet.handles["v1"].state.seq})
+                if name == "setpoint":  # names a sample the bridge really published
+                    marker = marker.model_copy(update={"state_seq": real_seq})
                 if name == "state":  # the bridge's stream continued (gcs.bus.trust): believed
                     # A few numbers ahead: the bridge may still republish its last snapshot
                     # (a link event) meanwhile, which must not make the marker a replay.
-                    seq = planner.fleet.handles["v1"].state.seq + 10
+                    seq = real_seq + 10
                     marker = marker.model_copy(update={"source": bridge.name, "seq": seq})
                 valid = encode(marker)
                 for g in _garbage(valid):
