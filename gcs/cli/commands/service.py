@@ -137,7 +137,10 @@ def link(args: argparse.Namespace) -> int:
     keys = key_space(args, mission.name)
 
     async def serve() -> None:
-        session = await open_session_async(session_options(args))
+        bus = session_options(args)
+        if bus.connect:  # zenoh waits for the endpoint: say what this process is waiting for
+            print(f"gcs link: connecting to the bus at {', '.join(bus.connect)} ...", flush=True)
+        session = await open_session_async(bus)
         try:
             sub = mission.model_copy(update={"vehicles": specs})
             async with open_links(sub, force_sim=args.sim) as (handles, links):
