@@ -122,14 +122,16 @@ class Envelope:
     def outside_by(self, position: np.ndarray) -> float:
         """How far ``position`` is outside the room, m (0 inside, inf without a room check
         possible: non-finite input)."""
-        p = np.asarray(position, dtype=float).reshape(3)
-        if not np.all(np.isfinite(p)):
+        # Plain floats: this runs on every telemetry sample of every vehicle (the link's receive
+        # path), where numpy's per-call overhead on 3-vectors costs ten times the arithmetic.
+        p = _xyz(position)
+        if not all(math.isfinite(c) for c in p):
             return math.inf
         if self.lo is None or self.hi is None:
             return 0.0
-        below = np.asarray(self.lo) - p
-        above = p - np.asarray(self.hi)
-        return float(np.linalg.norm(np.maximum(np.maximum(below, above), 0.0)))
+        return math.hypot(
+            *(max(lo - c, c - hi, 0.0) for c, lo, hi in zip(p, self.lo, self.hi, strict=True))
+        )
 
     def beyond_fence(self, position: np.ndarray) -> bool:
         return self.outside_by(position) > self.fence_m
@@ -151,16 +153,16 @@ class Plausibility:
     """
 
     envelope: Envelope
-    _last: np.ndarray | None = None
+    _last: tuple[float, float, float] | None = None
     _last_t: float = -math.inf
-    _candidate: np.ndarray | None = None
+    _candidate: tuple[float, float, float] | None = None
     _candidate_since: float = math.inf
     _candidate_t: float = -math.inf
     rejected: dict[str, int] = field(default_factory=dict)
 
     def judge(self, position: np.ndarray, t: float) -> Verdict:
         e = self.envelope
-        p = np.asarray(position, dtype=float).reshape(3)
+        p = _xyz(position)
         out = e.outside_by(p)
         if out > e.plausible_m:
             what = "not finite" if math.isinf(out) else f"{out:.3g} m outside the room"
@@ -169,14 +171,14 @@ class Plausibility:
             return self._accept(p, t)
         dt = max(t - self._last_t, 0.0)
         reach = e.max_speed_mps * dt + e.jump_slack_m
-        jump = float(np.linalg.norm(p - self._last))
+        jump = math.dist(p, self._last)
         if jump <= reach:
             self._candidate = None
             return self._accept(p, t)
         # A genuine re-localisation (a position source that jumped) persists and is consistent
         # with itself; a glitch or a forged sample does not.
         if self._candidate is not None and (
-            np.linalg.norm(p - self._candidate)
+            math.dist(p, self._candidate)
             <= e.max_speed_mps * max(t - self._candidate_t, 0.0) + e.jump_slack_m
         ):
             self._candidate, self._candidate_t = p, t
@@ -189,7 +191,7 @@ class Plausibility:
             "jump", f"position jumped {jump:.3g} m in {dt:.3g} s (at most {reach:.3g} m possible)"
         )
 
-    def _accept(self, p: np.ndarray, t: float) -> Verdict:
+    def _accept(self, p: tuple[float, float, float], t: float) -> Verdict:
         self._last, self._last_t = p, t
         return Verdict(True)
 
@@ -198,5 +200,10 @@ class Plausibility:
         return Verdict(False, reason)
 
 
-def _fmt(p: np.ndarray) -> str:
+def _xyz(position: np.ndarray | tuple[float, float, float]) -> tuple[float, float, float]:
+    x, y, z = position.tolist() if isinstance(position, np.ndarray) else position
+    return (float(x), float(y), float(z))
+
+
+def _fmt(p: tuple[float, float, float]) -> str:
     return "(" + ", ".join(f"{x:.4g}" for x in p) + ")"

@@ -92,8 +92,6 @@ class VehicleGuard:
     _landed_by_guard: bool = False
     fenced: bool = False
     plausibility: Plausibility | None = None
-    dropped: dict[str, int] = field(default_factory=dict)
-    clipped: int = 0
 
     def __post_init__(self) -> None:
         if self.settings.envelope is not None and self.plausibility is None:
@@ -127,15 +125,15 @@ class VehicleGuard:
     def admit(self, state_seq: int | None, now: float) -> SetpointVerdict:
         """Whether a set point computed from sample ``state_seq`` may fly now."""
         if self.fenced or self._held_at is not None:
-            return self._drop(SetpointVerdict.HELD)
+            return SetpointVerdict.HELD
         sent = None if state_seq is None else self._published.get(state_seq)
         if sent is None:
-            return self._drop(SetpointVerdict.UNKNOWN_SAMPLE)
+            return SetpointVerdict.UNKNOWN_SAMPLE
         # A late set point is not flown, but it shows the planner is alive: on a loaded machine
         # the vehicle brakes (its last set point expires) instead of being held for good.
         self._last_setpoint_s = now
         if now - sent > self.settings.max_age_s:
-            return self._drop(SetpointVerdict.STALE)
+            return SetpointVerdict.STALE
         self._flying_since_command = True
         return SetpointVerdict.APPLY
 
@@ -146,16 +144,7 @@ class VehicleGuard:
     def clip(self, velocity: np.ndarray, position: np.ndarray | None) -> np.ndarray:
         env = self.settings.envelope
         u = np.asarray(velocity, dtype=float).reshape(3)
-        if env is None:
-            return u
-        out = env.clip_velocity(u, position)
-        if not np.array_equal(out, u):
-            self.clipped += 1
-        return out
-
-    def _drop(self, verdict: SetpointVerdict) -> SetpointVerdict:
-        self.dropped[verdict.value] = self.dropped.get(verdict.value, 0) + 1
-        return verdict
+        return u if env is None else env.clip_velocity(u, position)
 
     # commands and the watchdog
 
@@ -178,7 +167,3 @@ class VehicleGuard:
             self._landed_by_guard = True
             return WatchdogAction.LAND
         return WatchdogAction.NONE
-
-    @property
-    def holding(self) -> bool:
-        return self._held_at is not None

@@ -26,7 +26,6 @@ threads and hand over with ``call_soon_threadsafe`` (see :mod:`gcs.bus.handoff`)
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -465,15 +464,14 @@ class LinkBridge:
     def _guard_command(self, v: _Vehicle, action: WatchdogAction) -> None:
         """The bridge's own hold or land (hold first: it stops the vehicle at once)."""
         async def run() -> None:
-            if action is WatchdogAction.HOLD or action is WatchdogAction.LAND:
-                with contextlib.suppress(Exception):
-                    await within(self._clock, self._command_timeout_s, v.handle.hold())
-            if action is WatchdogAction.LAND:
+            steps = [v.handle.hold] + ([v.handle.land] if action is WatchdogAction.LAND else [])
+            for step in steps:
                 try:
-                    await within(self._clock, self._command_timeout_s, v.handle.land())
-                except Exception as e:  # the planner may still land it; say why this failed
-                    self._log.warning(f"guard-land:{v.vehicle_id}", "bridge %s: landing %s "
-                                      "failed: %r", self.name, v.vehicle_id, e)
+                    await within(self._clock, self._command_timeout_s, step())
+                except Exception as e:  # the planner may still do it; say why this failed
+                    self._log.warning(f"guard-{step.__name__}:{v.vehicle_id}", "bridge %s: %s "
+                                      "of %s failed: %r", self.name, step.__name__,
+                                      v.vehicle_id, e)
 
         task = asyncio.get_running_loop().create_task(run())
         v.commands.add(task)

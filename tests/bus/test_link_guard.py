@@ -35,7 +35,6 @@ def test_freshness_is_the_round_trip_on_the_links_own_clock():
     for seq in range(8, 8 + 300):  # old samples are forgotten: their set points never fly
         g.published(seq, 11.0)
     assert g.admit(7, 11.0) is SetpointVerdict.UNKNOWN_SAMPLE
-    assert g.dropped == {"stale": 1, "unknown_sample": 3}
 
 
 def test_watchdog_holds_then_lands_and_a_command_hands_back():
