@@ -19,6 +19,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import time
 from collections import defaultdict
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
@@ -33,14 +34,16 @@ from gcs.app.simhost import SimHost
 from gcs.app.simhost import link_options as options_for
 from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
+from gcs.bus.mission_info import MissionInfo
 from gcs.bus.planner_side import MessageSubscriber, PlannerBus
 from gcs.bus.schema import BusEvent, EventKind, Goal
 from gcs.bus.session import EndpointInUse, SessionOptions, open_session_async
 from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header
-from gcs.flight.supervisor import Supervisor
+from gcs.flight.supervisor import FlightRules, Supervisor
 from gcs.mission import Mission, VehicleSpec
 from gcs.mission.status import MissionEvent, MissionStatus, MissionSummary
+from gcs.web.embed import WebOptions, serve_live
 from links.base import Link, VehicleHandle
 from links.clock import LoopClock
 from links.mavlink.tlog import TlogWriter
@@ -69,7 +72,8 @@ class ServiceOptions:
     link_options: dict[str, Any] = field(default_factory=dict)
     on_status: Callable[[MissionStatus], None] | None = None
     on_event: Callable[[MissionEvent, str | None, str], None] | None = None
-    on_supervisor: Callable[[Supervisor], None] | None = None  # tests: reach the supervisor
+    # The supervisor, once built: the live display reads its vehicle handles; tests reach it.
+    on_supervisor: Callable[[Supervisor], None] | None = None
     on_simhost: Callable[[SimHost], None] | None = None  # tests: reach the simulated vehicles
     # The run's summary, also when Ctrl-C interrupted it (run_service then raises
     # CancelledError, after everyone was told to land and the summary was written).
@@ -78,6 +82,7 @@ class ServiceOptions:
     # if one is taken, fly with the bus inside the process and say so through on_notice.
     listen_optional: bool = False
     on_notice: Callable[[str], None] | None = None  # one line for the operator
+    web: WebOptions | None = None  # serve the web view (gcs.web) while flying; None: no page
 
 
 # Link events the live display shows as they happen (the supervisor reports the rest itself).
@@ -204,11 +209,20 @@ async def run_service(mission: Mission, options: ServiceOptions) -> MissionSumma
                                     guard=link_guard(mission))
                 await bridge.start()
                 stack.push_async_callback(bridge.close)
+            info = MissionInfo.from_mission(mission, time.time())
             bus = PlannerBus(session, keys, ids, on_goal=on_goal,
                              on_land=lambda _req: requests.request_land(),
-                             loss_timeout_s=mission.timeouts.vehicle_lost_s)
+                             loss_timeout_s=mission.timeouts.vehicle_lost_s,
+                             mission_info=info,
+                             # a shard is behind by the link side's own stale rule (the guard's
+                             # set-point age limit): 3 control periods + 0.25 s
+                             shard_behind_s=3.0 / mission.control.rate_hz + 0.25)
             await bus.start()
             stack.push_async_callback(bus.close)
+            if options.web is not None:  # the page: gcs.web; a taken default port is a notice
+                await stack.enter_async_context(serve_live(
+                    options.web, session, keys, mission_info=info,
+                    loss_timeout_s=mission.timeouts.vehicle_lost_s, on_notice=options.on_notice))
             if options.on_event is not None:
                 # The autopilots' own words (warnings, a changed identity, where each vehicle was
                 # placed) go to the operator as they come, from whichever link process.
@@ -231,7 +245,8 @@ async def run_service(mission: Mission, options: ServiceOptions) -> MissionSumma
                     options.on_event(event, vehicle_id, detail)
 
             sup = Supervisor(mission, bus.fleet.vehicles(), LoopClock(), log_writer=writer,
-                             on_status=on_status, on_event=on_event, requests=requests)
+                             on_status=on_status, on_event=on_event, requests=requests,
+                             rules=FlightRules(judge_final_states=True))
             if options.on_supervisor:
                 options.on_supervisor(sup)
             try:

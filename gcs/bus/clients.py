@@ -17,7 +17,6 @@ bus would silently go nowhere, so the call raises :class:`NoListener` instead.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections.abc import Callable
 from typing import TypeVar
@@ -25,6 +24,7 @@ from typing import TypeVar
 import zenoh
 
 from gcs.bus.keys import KeySpace
+from gcs.bus.queries import ask, wait_queryable
 from gcs.bus.schema import (
     BusMessage,
     Goal,
@@ -46,6 +46,7 @@ __all__ = [
     "NoListener",
     "StatusUnavailable",
     "WatchModel",
+    "discover_prefixes",
     "query_mission_status",
     "query_status",
     "request_land",
@@ -166,7 +167,7 @@ async def submit_goal(
     try:
         querier = s.declare_querier(keys.goal, timeout=timeout_s)
         try:
-            await _wait_queryable(querier, timeout_s)
+            await wait_queryable(querier, timeout_s)
             if not querier.matching_status.matching:
                 raise NoListener(
                     f"no planner answers on {keys.goal} after {timeout_s:g} s "
@@ -213,12 +214,7 @@ async def query_status(
     """The planner's current status from ``P/status/query``; raises :class:`StatusUnavailable`."""
     s, own = await _with_session(options, session)
     try:
-        querier = s.declare_querier(keys.status_query, timeout=timeout_s)
-        try:
-            await _wait_queryable(querier, timeout_s)
-            replies = await asyncio.to_thread(lambda: list(querier.get()))
-        finally:
-            querier.undeclare()
+        replies = await ask(s, keys.status_query, timeout_s)
     finally:
         await _close(s, own)
     status, errors = _first_answer(replies, SwarmStatus, "status")
@@ -245,22 +241,24 @@ async def query_mission_status(
         raise StatusUnavailable(f"unreadable status: {e}") from None
 
 
-async def _wait_queryable(querier: zenoh.Querier, wait_s: float) -> None:
-    loop = asyncio.get_running_loop()
-    matched = asyncio.Event()
+# Every planner serves its mission's geometry on ``P/mission/query`` from its start on.
+_ANY_MISSION_QUERY = "**/mission/query"
 
-    def on_status(status: zenoh.MatchingStatus) -> None:
-        if status.matching:
-            loop.call_soon_threadsafe(matched.set)
 
-    listener = querier.declare_matching_listener(on_status)
+async def discover_prefixes(
+    options: SessionOptions, *, timeout_s: float = 2.0, session: zenoh.Session | None = None
+) -> list[str]:
+    """The key prefixes of the planners this bus reaches within ``timeout_s`` (s), sorted: what
+    a tool given no ``--mission`` or ``--prefix`` talks to. Empty when none answered."""
+    s, own = await _with_session(options, session)
     try:
-        if not querier.matching_status.matching:
-            # On timeout, query anyway: the answer (none) says what happened.
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(matched.wait(), wait_s)
+        replies = await ask(s, _ANY_MISSION_QUERY, timeout_s)
     finally:
-        listener.undeclare()
+        await _close(s, own)
+    tail = "/mission/query"
+    found = {str(r.ok.key_expr)[: -len(tail)] for r in replies
+             if r.ok is not None and str(r.ok.key_expr).endswith(tail)}
+    return sorted(p for p in found if p)
 
 
 def _first_answer(

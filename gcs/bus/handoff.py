@@ -189,6 +189,21 @@ class LatestSlots(Generic[K, V]):
             with self._lock:
                 self._pending = False
 
+    def put_many(self, items: dict[K, V]) -> None:
+        """:meth:`put` of every item, under one lock and with at most one drain scheduled
+        (a batch of a whole link process)."""
+        if not items:
+            return
+        with self._lock:
+            self.superseded += sum(1 for k in items if k in self._slots)
+            self._slots.update(items)
+            if self._pending:
+                return
+            self._pending = True
+        if not self._handoff.call(self._drain):
+            with self._lock:
+                self._pending = False
+
     def _drain(self) -> None:
         with self._lock:
             items, self._slots = self._slots, {}

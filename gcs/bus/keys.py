@@ -7,11 +7,14 @@ Layout (``P`` is the prefix, by default ``swarm/<mission>``)::
     P/vehicle/<id>/cmd        command queryable served by the link bridge (acknowledged)
     P/vehicle/<id>/alive      liveliness token held by the link bridge serving the vehicle
     P/link/<name>             liveliness token of one link bridge process
+    P/batch/<name>/state      every vehicle's state of link bridge <name>, binary (gcs.bus.batch)
+    P/batch/<name>/setpoint   the planner's set points for bridge <name>'s vehicles, binary
     P/status                  swarm status, published by the planner
     P/status/query            status queryable served by the planner
     P/goal                    a new live goal
     P/land                    land-everyone request
     P/events                  vehicle lost/back, failsafes, duplicate ids
+    P/mission/query           mission geometry queryable served by the planner (arena, goals)
 
 Identifiers that become key chunks (vehicle ids, mission names, bridge names) are restricted to
 ``[A-Za-z0-9_.-]`` so that no id can smuggle a ``/`` or a wildcard into a key expression.
@@ -86,6 +89,10 @@ class KeySpace:
         return f"{self.prefix}/status/query"
 
     @property
+    def mission_query(self) -> str:
+        return f"{self.prefix}/mission/query"
+
+    @property
     def goal(self) -> str:
         return f"{self.prefix}/goal"
 
@@ -99,6 +106,27 @@ class KeySpace:
 
     def link(self, name: str) -> str:
         return f"{self.prefix}/link/{validate_ident(name, 'link bridge name')}"
+
+    # batches, one pair per link bridge (gcs.bus.batch)
+    def state_batch(self, link: str) -> str:
+        return f"{self.prefix}/batch/{validate_ident(link, 'link bridge name')}/state"
+
+    def setpoint_batch(self, link: str) -> str:
+        return f"{self.prefix}/batch/{validate_ident(link, 'link bridge name')}/setpoint"
+
+    @property
+    def all_state_batches(self) -> str:
+        return f"{self.prefix}/batch/*/state"
+
+    def batch_link_of(self, key: str) -> str | None:
+        """The link name in ``P/batch/<name>/<leaf>``, or None if ``key`` is not such a key."""
+        head = f"{self.prefix}/batch/"
+        if not key.startswith(head):
+            return None
+        rest = key[len(head) :].split("/")
+        if len(rest) != 2 or not _IDENT.match(rest[0]):
+            return None
+        return rest[0]
 
     @property
     def all_links(self) -> str:

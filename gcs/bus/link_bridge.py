@@ -2,10 +2,15 @@
 
 For each vehicle the bridge
 
-- publishes its telemetry on ``P/vehicle/<id>/state`` as it arrives, at most ``max_rate_hz``
-  (the newest snapshot wins; a snapshot held back by the rate limit is sent when the period ends);
-- subscribes to ``P/vehicle/<id>/setpoint`` and calls the handle's ``set_velocity`` with the
-  newest set point (latest value: set points superseded before the loop runs are skipped);
+- publishes its telemetry in the bridge's state batch ``P/batch/<name>/state``
+  (:mod:`gcs.bus.batch`: every vehicle with a new snapshot, one message at most every
+  1/``max_rate_hz``; the newest snapshot wins), and the same states as JSON on
+  ``P/vehicle/<id>/state`` for tools at most ``vehicle_state_rate_hz`` (with ``batch=False``:
+  only the JSON, at ``max_rate_hz``, as bridges did before batches);
+- subscribes to ``P/vehicle/<id>/setpoint`` and to its set-point batch
+  ``P/batch/<name>/setpoint`` and calls the handle's ``set_velocity`` with the newest set point
+  (latest value: set points superseded before the loop runs are skipped); an entry of a batch
+  passes the same checks as a set point of its own;
 - serves ``P/vehicle/<id>/cmd``: runs the handle's command coroutine and replies with a
   :class:`~gcs.bus.schema.CommandResult` (ok, error with the vehicle's answer, timeout, rejected);
 - holds the liveliness token ``P/vehicle/<id>/alive``, so that the planner sees the vehicle
@@ -34,26 +39,23 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from gcs.bus.batch import state_of
+from gcs.bus.fleet_batch import BatchQueue
 from gcs.bus.guard import GuardSettings, SetpointVerdict, VehicleGuard, WatchdogAction
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace, validate_ident
-from gcs.bus.queries import invoke, reply, result, within
+from gcs.bus.link_batch import BatchServer, StateBatcher
+from gcs.bus.link_commands import CommandServer
+from gcs.bus.queries import within
 from gcs.bus.schema import (
     BusEvent,
-    Command,
-    CommandName,
-    CommandStatus,
     EventKind,
-    PayloadError,
     Setpoint,
     VehicleState,
-    decode,
     encode,
 )
 from gcs.bus.session import QOS_COMMAND, QOS_TELEMETRY, undeclare
 from links.base import (
-    CommandError,
-    CommandTimeout,
     LandedState,
     Link,
     LinkEvent,
@@ -80,13 +82,17 @@ class _Vehicle:
     guard: VehicleGuard
     seq: int = 0
     last_pub: float = float("-inf")  # loop time of the last state publication, s
+    json_last: float = float("-inf")  # loop time of the last JSON state (batch mode), s
+    index: int = 0  # order in which the bridge added it
+    json_held: VehicleState | None = None  # newest state held back by the JSON rate limit
+    json_timer: asyncio.TimerHandle | None = None
     pending: VehicleTelemetry | None = None  # newest snapshot not published yet
     timer: asyncio.TimerHandle | None = None
     commands: set[asyncio.Task[None]] = field(default_factory=set)
     reported: set[str] = field(default_factory=set)  # guard events already published
 
 
-class LinkBridge:
+class LinkBridge(CommandServer, BatchServer):
     """Bridges ``links`` to the bus reached through ``session``.
 
     Args:
@@ -94,7 +100,11 @@ class LinkBridge:
         links: the links whose vehicles to serve; vehicle ids must be unique across them.
         keys: the mission's key space.
         name: this bridge's name on the bus (``P/link/<name>``); default from the session id.
-        max_rate_hz: highest state publication rate per vehicle, Hz.
+        max_rate_hz: highest state publication rate per vehicle (batches per second), Hz.
+        batch: publish state batches and serve set-point batches (:mod:`gcs.bus.batch`);
+            False: per-vehicle JSON only, at ``max_rate_hz``.
+        vehicle_state_rate_hz: with ``batch``, highest rate of the per-vehicle JSON states
+            beside the batch, Hz (a vehicle's first state goes out at once).
         command_timeout_s: longest a command coroutine may run before the reply says timeout, s.
         wall: wall clock for ``sent_s`` (UNIX time, s).
         on_setpoint: called with (vehicle_id, set point) after each applied set point (tracing).
@@ -118,9 +128,19 @@ class LinkBridge:
         on_setpoint: SetpointObserver | None = None,
         clock: Clock | None = None,
         guard: GuardSettings | None = None,
+        batch: bool = True,
+        vehicle_state_rate_hz: float = 1.0,
     ) -> None:
         if max_rate_hz <= 0:
             raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
+        if vehicle_state_rate_hz <= 0:
+            raise ValueError(f"vehicle_state_rate_hz must be > 0, got {vehicle_state_rate_hz}")
+        self.batch = batch
+        self._json_period_s = 1.0 / vehicle_state_rate_hz
+        self._batcher: StateBatcher | None = None
+        self._batch_pub: zenoh.Publisher | None = None
+        self._batch_sub: zenoh.Subscriber | None = None
+        self._batch_queue: BatchQueue | None = None
         self._session = session
         self._links = [links] if isinstance(links, Link) else list(links)
         self.keys = keys
@@ -151,7 +171,15 @@ class LinkBridge:
         self._loop = asyncio.get_running_loop()
         self._handoff = LoopHandoff(self._loop, self.counters)
         self._setpoints = LatestSlots(self._handoff, self._apply_setpoint, self._consumer_error)
+        self._batch_queue = BatchQueue(self._handoff, self._handle_setpoint_batch, self.counters,
+                                       self._consumer_error)
         self._events_pub = QOS_COMMAND.publisher(self._session, self.keys.events)
+        if self.batch:
+            self._batcher = StateBatcher(self._loop, self._period_s, self._flush_batch)
+            self._batch_pub = QOS_TELEMETRY.publisher(self._session,
+                                                      self.keys.state_batch(self.name))
+            self._batch_sub = self._session.declare_subscriber(
+                self.keys.setpoint_batch(self.name), self._on_setpoint_batch)
         for link in self._links:
             link.on_state(self._on_state)
             link.on_event(self._on_event)
@@ -175,10 +203,15 @@ class LinkBridge:
         if tasks:
             await asyncio.gather(*tasks, return_exceptions=True)
         for v in self._vehicles.values():
-            if v.timer is not None:
-                v.timer.cancel()
+            for timer in (v.timer, v.json_timer):
+                if timer is not None:
+                    timer.cancel()
             for entity in (v.token, v.cmd_queryable, v.setpoint_sub, v.state_pub):
                 undeclare(entity)
+        if self._batcher is not None:
+            self._batcher.cancel()
+        undeclare(self._batch_sub)
+        undeclare(self._batch_pub)
         undeclare(self._link_token)
         undeclare(self._events_pub)
 
@@ -216,6 +249,7 @@ class LinkBridge:
         v = _Vehicle(
             vehicle_id=vid,
             handle=handle,
+            index=len(self._vehicles),
             state_pub=QOS_TELEMETRY.publisher(s, self.keys.state(vid)),
             setpoint_sub=s.declare_subscriber(
                 self.keys.setpoint(vid),
@@ -249,6 +283,9 @@ class LinkBridge:
         if not self._admit_state(v, snapshot, now):
             return
         v.pending = snapshot
+        if self._batcher is not None:
+            self._batcher.mark(vid)
+            return
         due = v.last_pub + self._period_s
         if now >= due:
             self._publish_state(v, now)
@@ -268,12 +305,24 @@ class LinkBridge:
             self._publish_state(v, self._loop.time())
 
     def _publish_state(self, v: _Vehicle, now: float) -> None:
+        if self._batcher is not None:  # batch mode: the link's view changed, say it at once
+            v.json_last = float("-inf")
+            self._batcher.mark(v.vehicle_id)
+            self._batcher.now()
+            return
+        msg = self._state_message(v, now)
+        if msg is not None:
+            self._put(v.state_pub, encode(msg))
+
+    def _state_message(self, v: _Vehicle, now: float) -> VehicleState | None:
+        """The wire form of ``v``'s pending snapshot, numbered; None if there is none or it is
+        not publishable (counted)."""
         snapshot, v.pending = v.pending, None
         if snapshot is None:
-            return
+            return None
         v.last_pub = now
         try:
-            msg = VehicleState.from_telemetry(
+            msg = state_of(
                 snapshot,
                 seq=v.seq,
                 sent_s=self._wall(),
@@ -289,10 +338,10 @@ class LinkBridge:
                 v.vehicle_id,
                 str(e)[:200],
             )
-            return
+            return None
         v.guard.published(v.seq, now)
         v.seq += 1
-        self._put(v.state_pub, encode(msg))
+        return msg
 
     def _admit_state(self, v: _Vehicle, snapshot: VehicleTelemetry, now: float) -> bool:
         """Judge a snapshot's position (plausibility, geofence) before it is published."""
@@ -368,84 +417,6 @@ class LinkBridge:
     def _consumer_error(self, e: BaseException) -> None:
         self.counters.count_drop("handler_error")
         self._log.warning("consumer", "bridge %s: handler raised %r", self.name, e)
-
-    # commands (zenoh thread -> loop -> reply)
-
-    def _on_query(self, vid: str, query: zenoh.Query) -> None:
-        try:
-            payload = query.payload
-            raw = payload.to_bytes() if payload is not None else b""
-        except Exception:
-            raw = b""
-        if self._handoff is None or not self._handoff.call(self._start_command, vid, query, raw):
-            reply(
-                query,
-                self.keys.cmd(vid),
-                result(vid, CommandStatus.ERROR, detail="link bridge is shutting down"),
-            )
-
-    def _start_command(self, vid: str, query: zenoh.Query, raw: bytes) -> None:
-        key = self.keys.cmd(vid)
-        self.counters.count_received()
-        try:
-            cmd = decode(raw, Command)
-        except PayloadError as e:
-            self._inbox.reject(key, e.kind.value, str(e))
-            reply(query, key, result(vid, CommandStatus.REJECTED, detail=str(e)))
-            return
-        v = self._vehicles.get(vid)
-        if v is None or self._closed:
-            reply(
-                query,
-                key,
-                result(
-                    vid,
-                    CommandStatus.ERROR,
-                    command=cmd.command.value,
-                    request_id=cmd.request_id,
-                    detail="link bridge is shutting down",
-                ),
-            )
-            return
-        if cmd.command is not CommandName.DIAGNOSE:  # a question gives no control back
-            v.guard.command()
-            v.reported.discard(EventKind.PLANNER_SILENT.value)
-        task = asyncio.get_running_loop().create_task(self._run_command(v, cmd, query))
-        v.commands.add(task)
-        task.add_done_callback(v.commands.discard)
-
-    async def _run_command(self, v: _Vehicle, cmd: Command, query: zenoh.Query) -> None:
-        status, detail = CommandStatus.OK, ""
-        try:
-            if cmd.command is CommandName.DIAGNOSE:
-                detail = v.handle.diagnosis()
-            else:
-                await within(self._clock, self._command_timeout_s, invoke(v.handle, cmd))
-        except CommandTimeout as e:
-            status, detail = CommandStatus.TIMEOUT, e.result
-        except CommandError as e:
-            status, detail = CommandStatus.ERROR, e.result
-        except TimeoutError:
-            status = CommandStatus.TIMEOUT
-            detail = f"no answer from the vehicle within {self._command_timeout_s:g} s"
-        except asyncio.CancelledError:
-            status, detail = CommandStatus.ERROR, "link bridge closed before the vehicle answered"
-            raise
-        except Exception as e:  # a link bug becomes an error reply, not a dead bridge
-            status, detail = CommandStatus.ERROR, f"link failure: {type(e).__name__}: {e}"
-        finally:
-            self.commands_served += 1
-            reply(
-                query,
-                self.keys.cmd(v.vehicle_id),
-                result(
-                    v.vehicle_id,
-                    status,
-                    command=cmd.command.value,
-                    request_id=cmd.request_id,
-                    detail=detail,
-                ),
-            )
 
     # the planner watchdog (loop thread)
 

@@ -20,13 +20,14 @@ import inspect
 import logging
 import time
 from collections.abc import Awaitable, Callable, Iterable
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 
 from gcs.bus.goals import GoalCallback, GoalService
 from gcs.bus.handoff import BusCounters, Inbox, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace
+from gcs.bus.mission_info import MissionInfo, MissionInfoService
 from gcs.bus.queries import drop_query, reply_err
 from gcs.bus.remote import BusFleet
 from gcs.bus.schema import (
@@ -71,10 +72,12 @@ class StatusService:
         provider: StatusProvider | None = None,
         *,
         wall: Callable[[], float] = time.time,
+        shards: Callable[[], dict[str, Any]] | None = None,
     ) -> None:
         self._session = session
         self.keys = keys
         self._provider = provider
+        self._shards = shards
         self._wall = wall
         self.latest: SwarmStatus | None = None  # the last one published, wire form
         self.counters = BusCounters()
@@ -100,7 +103,8 @@ class StatusService:
         """
         if isinstance(status, SwarmStatus):
             return status
-        return SwarmStatus.from_status(status, self._wall())
+        return SwarmStatus.from_status(
+            status, self._wall(), None if self._shards is None else self._shards())
 
     def publish(self, status: AnyStatus) -> None:
         """Publish ``status`` on ``P/status``; one the wire cannot carry is counted and logged."""
@@ -284,7 +288,10 @@ class PlannerBus:
         on_land: called on the loop for each land request (may be async).
         status_provider: answers status queries with the current :class:`MissionStatus`;
             default: the last published status.
-        loss_timeout_s, command_timeout_s, monotonic: passed to :class:`BusFleet`.
+        loss_timeout_s, command_timeout_s, monotonic, shard_behind_s: passed to
+            :class:`BusFleet` (``shard_behind_s``: about three control periods).
+        mission_info: the mission's geometry, served on ``P/mission/query``
+            (:class:`~gcs.bus.mission_info.MissionInfoService`); None: not served.
         wall: wall clock, UNIX s (``sent_s`` of everything the planner sends).
     """
 
@@ -301,6 +308,8 @@ class PlannerBus:
         command_timeout_s: float = 35.0,
         monotonic: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
+        mission_info: MissionInfo | None = None,
+        shard_behind_s: float = 0.3,
     ) -> None:
         self.fleet = BusFleet(
             session,
@@ -310,12 +319,17 @@ class PlannerBus:
             command_timeout_s=command_timeout_s,
             monotonic=monotonic,
             wall=wall,
+            shard_behind_s=shard_behind_s,
         )
-        self.status = StatusService(session, keys, status_provider, wall=wall)
+        self.status = StatusService(session, keys, status_provider, wall=wall,
+                                    shards=self.fleet.shard_status)
         self.goals = GoalService(session, keys, on_goal, wall=wall)
         self.land = land_subscriber(session, keys, on_land)
         self.events = EventPublisher(session, keys, wall=wall)
-        self._parts = (self.fleet, self.status, self.goals, self.land, self.events)
+        self.mission_info = (MissionInfoService(session, keys, mission_info)
+                             if mission_info is not None else None)
+        self._parts = (self.fleet, self.status, self.goals, self.land, self.events,
+                       *((self.mission_info,) if self.mission_info is not None else ()))
 
     def publish_status(self, status: MissionStatus) -> None:
         """Publish the mission's status on ``P/status`` (never raises)."""

@@ -16,7 +16,8 @@ from gcs.bus.schema import Command, CommandName, CommandResult, CommandStatus, e
 from links.base import VehicleHandle
 from links.clock import Clock
 
-__all__ = ["drop_query", "invoke", "reply", "reply_err", "result", "within"]
+__all__ = ["ask", "drop_query", "invoke", "reply", "reply_err", "result", "wait_queryable",
+           "within"]
 
 log = logging.getLogger(__name__)
 
@@ -99,3 +100,34 @@ def drop_query(query: zenoh.Query) -> None:
     """Release ``query`` now (zenoh answers the querier's "final" once every holder dropped it)."""
     with contextlib.suppress(Exception):
         query.drop()
+
+
+async def wait_queryable(querier: zenoh.Querier, wait_s: float) -> None:
+    """Wait up to ``wait_s`` (s) for a queryable to match ``querier`` (declarations reach a
+    new session shortly after it connects); on timeout the caller queries all the same, and
+    the answer (none) says what happened."""
+    loop = asyncio.get_running_loop()
+    matched = asyncio.Event()
+
+    def on_status(status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            loop.call_soon_threadsafe(matched.set)
+
+    listener = querier.declare_matching_listener(on_status)
+    try:
+        if not querier.matching_status.matching:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(matched.wait(), wait_s)
+    finally:
+        listener.undeclare()
+
+
+async def ask(session: zenoh.Session, key: str, timeout_s: float) -> list[zenoh.Reply]:
+    """Every reply to one query on ``key`` (a key expression) within ``timeout_s`` (s), once a
+    queryable matches it (or the wait is over): the client side of a queryable."""
+    querier = session.declare_querier(key, timeout=timeout_s)
+    try:
+        await wait_queryable(querier, timeout_s)
+        return await asyncio.to_thread(lambda: list(querier.get()))
+    finally:
+        querier.undeclare()

@@ -1,7 +1,9 @@
 """The planner's view of vehicles that live behind the bus.
 
-:class:`BusFleet` subscribes once to every vehicle's state (``P/vehicle/*/state``) and to the
-liveliness tokens of the bridges (``P/vehicle/*/alive``), and hands out one
+:class:`BusFleet` subscribes once to every bridge's state batch (``P/batch/*/state``,
+:mod:`gcs.bus.batch`), to every vehicle's own state (``P/vehicle/*/state``: older bridges, and the
+confirmation below) and to the liveliness tokens of the bridges (``P/vehicle/*/alive``), and
+hands out one
 :class:`BusVehicleHandle` per mission vehicle. A handle is a :class:`links.base.VehicleHandle`,
 so the supervisor cannot tell it from a link's own handle:
 
@@ -14,7 +16,16 @@ so the supervisor cannot tell it from a link's own handle:
   (:mod:`gcs.bus.trust`): a state from another source, or out of its sequence, is dropped,
   counted and reported (a ``state_conflict`` event on ``P/events``), and never makes the vehicle
   lost; a ``connected: false`` claim counts only once it stood uncontradicted;
-- ``set_velocity`` publishes a :class:`~gcs.bus.schema.Setpoint` (never blocks, never raises);
+- a batch entry for a vehicle counts only once a state on the vehicle's own key (which the
+  router's access control reserves for the bridge serving it) named the same bridge: a bridge
+  cannot claim another's vehicles through its batch; the same sample heard on both paths counts
+  once;
+- ``set_velocity`` never blocks, never raises: for a vehicle heard through a batch it buffers
+  the set point, and the first of a control step schedules :meth:`BusFleet.flush` with
+  ``loop.call_soon``, which sends one set-point batch per bridge (``P/batch/<link>/setpoint``);
+  for the others it publishes a :class:`~gcs.bus.schema.Setpoint` on the vehicle's key;
+- per shard (link bridge): :meth:`BusFleet.shards` gives vehicles, telemetry ages and whether
+  it fell behind (:mod:`gcs.bus.shards`); one that does is reported (``shard_behind``);
 - commands send a zenoh query to ``P/vehicle/<id>/cmd`` and raise
   :class:`~links.base.CommandError` / :class:`~links.base.CommandTimeout` from the reply.
 """
@@ -29,11 +40,13 @@ import time
 import uuid
 from collections.abc import Callable, Iterable
 
-import numpy as np
 import zenoh
 
+from gcs.bus.batch import decode_states, telemetry_of
+from gcs.bus.fleet_batch import BatchQueue, SetpointOutbox
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace, validate_ident
+from gcs.bus.remote_handle import BusVehicleHandle
 from gcs.bus.schema import (
     BusEvent,
     Command,
@@ -48,6 +61,7 @@ from gcs.bus.schema import (
     encode,
 )
 from gcs.bus.session import QOS_COMMAND, QOS_SETPOINT, Undeclarable, undeclare
+from gcs.bus.shards import ShardBehind, ShardTable
 from gcs.bus.trust import Conflict, StateStreams, StateVerdict, TrustSettings
 from links.base import CommandError, CommandTimeout, VehicleHandle, VehicleTelemetry
 
@@ -60,136 +74,6 @@ LivelinessCallback = Callable[[str, bool], None]  # (vehicle_id, alive)
 ConflictCallback = Callable[[Conflict], None]
 
 
-class BusVehicleHandle(VehicleHandle):
-    """One vehicle reached through the bus. Built by :class:`BusFleet`."""
-
-    def __init__(self, fleet: BusFleet, vehicle_id: str) -> None:
-        self.vehicle_id = vehicle_id
-        self._fleet = fleet
-        # Written by zenoh threads, read anywhere: single reference assignments.
-        self._state: VehicleState | None = None
-        self._telemetry: VehicleTelemetry | None = None
-        self._alive_tokens = 0
-        self._setpoint_seq = 0
-        self._setpoint_pub: zenoh.Publisher | None = None
-
-    def telemetry(self) -> VehicleTelemetry | None:
-        return self._telemetry
-
-    @property
-    def state(self) -> VehicleState | None:
-        """The newest state message as received (with ``seq``, ``sent_s``, ``connected``)."""
-        return self._state
-
-    @property
-    def alive(self) -> bool:
-        """A bridge serving this vehicle holds its liveliness token."""
-        return self._alive_tokens > 0
-
-    @property
-    def states_dropped(self) -> dict[str, int]:
-        """States of this vehicle not believed so far, by reason (:mod:`gcs.bus.trust`)."""
-        return self._fleet.streams.dropped(self.vehicle_id)
-
-    def diagnosis(self) -> str:
-        """What the planner side sees missing ("" when nothing is). The link's own view (bytes
-        received, addresses) stays with its bridge; this says how far the vehicle got."""
-        t = self._telemetry
-        if not self.alive:
-            return "no link bridge serves it on the bus (is its link process up?)"
-        if t is None:
-            return "its link bridge is up but has published no state (the link has not heard it)"
-        missing = []
-        if not self.connected():
-            missing.append("its state is stale or its link reports it lost")
-        if t.position is None:
-            missing.append("no position yet (no LOCAL_POSITION_NED, or not placed in the world)")
-        if t.autopilot == "unknown":
-            missing.append("autopilot unknown (no HEARTBEAT, or not recognised)")
-        return "; ".join(missing)
-
-    def connected(self) -> bool:
-        t, s = self._telemetry, self._state
-        if not self.alive or t is None or s is None:
-            return False
-        fleet = self._fleet
-        now = fleet.monotonic()
-        if now - t.received_s > fleet.loss_timeout_s:
-            return False
-        # The link's own "lost", once believed (gcs.bus.trust): not a claim raced into the stream.
-        return not fleet.streams.claims_down(self.vehicle_id, now)
-
-    def set_velocity(self, velocity_enu: np.ndarray) -> None:
-        """Publish one set point, (3,) m/s world ENU. Invalid values are counted and dropped."""
-        fleet = self._fleet
-        pub = self._setpoint_pub
-        if pub is None:
-            fleet.counters.count_drop("not_started")
-            return
-        try:
-            a = np.asarray(velocity_enu, dtype=float).reshape(3)
-            s = self._state
-            sp = Setpoint(
-                vehicle_id=self.vehicle_id,
-                seq=self._setpoint_seq,
-                velocity=(float(a[0]), float(a[1]), float(a[2])),
-                sent_s=fleet.wall(),
-                state_seq=None if s is None else s.seq,
-                state_stamp_s=None if s is None else s.stamp_s,
-            )
-        except Exception as e:  # NaN, wrong shape, absurd speed
-            fleet.counters.count_drop("invalid_setpoint")
-            fleet.log.warning(
-                f"setpoint:{self.vehicle_id}",
-                "set point for %s dropped: %s",
-                self.vehicle_id,
-                str(e)[:200],
-            )
-            return
-        self._setpoint_seq += 1
-        try:
-            pub.put(encode(sp))
-            fleet.counters.count_published()
-        except Exception as e:
-            fleet.counters.count_publish_error()
-            fleet.log.warning("setpoint-put", "set point publish failed: %s", e)
-
-    async def arm(self) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.ARM)
-
-    async def disarm(self) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.DISARM)
-
-    async def takeoff(self, altitude_m: float) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.TAKEOFF, altitude_m=altitude_m)
-
-    async def start_velocity_control(self) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.START_VELOCITY_CONTROL)
-
-    async def hold(self) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.HOLD)
-
-    async def land(self) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.LAND)
-
-    async def emergency_stop(self) -> None:
-        await self._fleet.command(self.vehicle_id, CommandName.EMERGENCY_STOP)
-
-    async def explain(self) -> str:
-        """This side's :meth:`diagnosis`, and the link's own (what it heard where), asked of the
-        vehicle's bridge (bounded by the fleet's command timeout; a bridge that cannot answer
-        leaves this side's view)."""
-        mine = self.diagnosis()
-        if not self.alive:
-            return mine
-        try:
-            answer = await self._fleet.command(self.vehicle_id, CommandName.DIAGNOSE)
-        except CommandError as e:
-            return f"{mine} (its bridge did not say more: {e.result})" if mine else ""
-        # The link's own view names what it heard where, which says more than this side's.
-        return answer.detail.strip() or mine
-
-
 class BusFleet:
     """Handles for ``vehicle_ids`` over ``session``.
 
@@ -200,6 +84,8 @@ class BusFleet:
         monotonic: local monotonic clock, s (arrival stamps, freshness).
         wall: wall clock, UNIX s (``sent_s`` of set points and commands).
         trust: how states are bound to their bridge's stream (:mod:`gcs.bus.trust`).
+        shard_behind_s: a shard (link bridge) whose newest telemetry is older than this is
+            behind and reported (``shard_behind``), s: about three control periods.
     """
 
     def __init__(
@@ -213,6 +99,7 @@ class BusFleet:
         monotonic: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
         trust: TrustSettings | None = None,
+        shard_behind_s: float = 0.3,
     ) -> None:
         self._session = session
         self.keys = keys
@@ -237,6 +124,11 @@ class BusFleet:
         self._slots: LatestSlots[str, VehicleTelemetry] | None = None
         self._entities: list[Undeclarable] = []
         self._closed = False
+        self._shards = ShardTable(shard_behind_s)
+        self._outbox = SetpointOutbox(session, keys, self.counters, self.log, wall)
+        self._shard_task: asyncio.Task[None] | None = None
+        self._shard_callbacks: list[Callable[[ShardBehind], None]] = []
+        self._batch_queue: BatchQueue | None = None
 
     def on_state(self, callback: StateCallback) -> None:
         """Call ``callback`` on the loop with each vehicle's newest telemetry (latest value)."""
@@ -251,13 +143,80 @@ class BusFleet:
         vehicle per ``trust.report_every_s``), as it goes out on ``P/events``."""
         self._conflict_callbacks.append(callback)
 
+    def on_shard_behind(self, callback: Callable[[ShardBehind], None]) -> None:
+        """Call ``callback`` on the loop when a shard falls behind (once per episode)."""
+        self._shard_callbacks.append(callback)
+
     def vehicles(self) -> dict[str, VehicleHandle]:
         return dict(self.handles)
+
+    def buffer(self, link: str, sp: Setpoint) -> bool:
+        """Queue ``sp`` for ``link``'s set-point batch of this step (see
+        :class:`~gcs.bus.fleet_batch.SetpointOutbox`); False: send it alone."""
+        return not self._closed and self._outbox.buffer(link, sp)
+
+    def flush(self) -> None:
+        """Send the buffered set points now, one batch per bridge (scheduled by the first
+        set point of a step; calling it earlier is harmless)."""
+        self._outbox.flush()
+
+    def shards(self) -> dict[str, dict[str, object]]:
+        """Per link bridge: vehicles, telemetry ages (s) and whether it is behind
+        (:meth:`gcs.bus.shards.ShardTable.figures`)."""
+        return self._shards.figures(self.monotonic(), self._age_of)
+
+    def shard_status(self) -> dict[str, dict[str, object]]:
+        """The shards as :class:`~gcs.bus.schema.SwarmStatus` carries them: link name ->
+        ``{vehicles, heard, age_max_s}``."""
+        return {k: {"vehicles": f["vehicles"], "heard": f["heard"], "age_max_s": f["age_max_s"]}
+                for k, f in self.shards().items()}
+
+    def telemetry_ages(self, ids: Iterable[str] | None = None) -> list[float | None]:
+        """Each vehicle's telemetry age now, s (None: never heard), in ``ids`` order."""
+        now = self.monotonic()
+        return [self.handles[v].telemetry_age(now) if v in self.handles else None
+                for v in (self.handles if ids is None else ids)]
+
+    def _age_of(self, vid: str) -> float | None:
+        h = self.handles.get(vid)
+        return None if h is None else h.telemetry_age()
+
+    def _down(self) -> dict[str, bool]:
+        return {vid: not h.alive or (h._state is not None and not h._state.connected)
+                for vid, h in self.handles.items()}
+
+    async def _watch_shards(self) -> None:
+        """Report shards falling behind; checked every third of the threshold."""
+        step = max(0.01, self._shards.behind_after_s / 3)
+        while not self._closed:
+            await asyncio.sleep(step)
+            for b in self._shards.check(self.monotonic(), self._age_of, self._down()):
+                self._report_shard(b)
+
+    def _report_shard(self, b: ShardBehind) -> None:
+        self.log.warning(f"shard:{b.link}", "fleet: %s", b.detail())
+        pub = self._events_pub
+        if pub is not None:
+            try:
+                ev = BusEvent(event=EventKind.SHARD_BEHIND, vehicle_id=None, detail=b.detail(),
+                              source="planner", sent_s=self.wall())
+                pub.put(encode(ev))
+                self.counters.count_published()
+            except Exception as e:
+                self.counters.count_publish_error()
+                self.log.warning("shard-put", "fleet: shard event not sent: %s", e)
+        for cb in self._shard_callbacks:
+            try:
+                cb(b)
+            except Exception as e:
+                self._consumer_error(e)
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         self._handoff = LoopHandoff(loop, self.counters)
         self._slots = LatestSlots(self._handoff, self._deliver_state, self._consumer_error)
+        self._batch_queue = BatchQueue(self._handoff, self._handle_batch, self.counters,
+                                       self._consumer_error)
         s = self._session
         for h in self.handles.values():
             h._setpoint_pub = QOS_SETPOINT.publisher(s, self.keys.setpoint(h.vehicle_id))
@@ -266,6 +225,10 @@ class BusFleet:
         self._entities.append(self._events_pub)
         self._entities.append(s.declare_subscriber(self.keys.all_states, self._on_state_sample))
         self._entities.append(
+            s.declare_subscriber(self.keys.all_state_batches, self._on_batch_sample))
+        self._outbox.start(loop)
+        self._shard_task = loop.create_task(self._watch_shards())
+        self._entities.append(
             s.liveliness().declare_subscriber(
                 self.keys.all_alive, self._on_token_sample, history=True
             )
@@ -273,6 +236,12 @@ class BusFleet:
 
     async def close(self) -> None:
         self._closed = True
+        if self._shard_task is not None:
+            self._shard_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._shard_task
+            self._shard_task = None
+        self._outbox.close()
         for e in self._entities:
             undeclare(e)
         self._entities.clear()
@@ -303,27 +272,90 @@ class BusFleet:
             if h is None:
                 self._inbox.reject(key, "unknown_vehicle", f"{vid!r} is not in this mission")
                 return
-            now = self.monotonic()
-            verdict = self.streams.judge(vid, msg.source, msg.seq, msg.connected, now)
-            if verdict is StateVerdict.ACCEPT:
-                t = msg.to_telemetry(now)
-                h._state, h._telemetry = msg, t
-                if self._slots is not None and self._state_callbacks:
-                    self._slots.put(vid, t)
-            else:
-                bound = self.streams.bound_source(vid)
-                self._inbox.reject(
-                    key,
-                    verdict.value,
-                    f"state from {msg.source!r} seq {msg.seq} dropped: {vid} is served by "
-                    f"{bound!r}",
-                )
-            conflict = self.streams.report_due(vid, now)
-            if conflict is not None and self._handoff is not None:
-                self._handoff.call(self._report_conflict, conflict)
+            if self._accept(h, msg, key, self.monotonic(), None) is not None:
+                # Believed on the vehicle's own key: its batches from this bridge count now.
+                h._json_source = msg.source
         except Exception as e:
             self.counters.count_drop("internal")
             self.log.warning("state-cb", "fleet: state callback: %r", e)
+
+    def _on_batch_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: only store the batch (:class:`~gcs.bus.fleet_batch.BatchQueue`)."""
+        try:
+            q = self._batch_queue
+            if q is not None and not self._closed:
+                q.put(str(sample.key_expr), sample.payload.to_bytes())
+        except Exception as e:
+            self.counters.count_drop("internal")
+            self.log.warning("batch-cb", "fleet: state batch callback: %r", e)
+
+    def _handle_batch(self, key: str, raw: bytes) -> None:
+        """The loop: every entry of one state batch, judged like a state of its own."""
+        try:
+            self.counters.count_received()
+            try:
+                batch = decode_states(raw)
+            except PayloadError as e:
+                self._inbox.reject(key, e.kind.value, str(e))
+                return
+            link = self.keys.batch_link_of(key)
+            if link is None or batch.source != link:
+                self._inbox.reject(key, "source_mismatch", f"batch names {batch.source!r}")
+                return
+            now = self.monotonic()
+            heard = []
+            out: dict[str, VehicleTelemetry] = {}  # handed to the loop together
+            for msg in batch.states:
+                h = self.handles.get(msg.vehicle_id)
+                if h is None:
+                    self._inbox.reject(key, "unknown_vehicle",
+                                       f"{msg.vehicle_id!r} is not in this mission")
+                elif h._json_source != link:
+                    # Not (yet) confirmed on the vehicle's own, access-controlled key.
+                    self.counters.count_drop("unconfirmed_source", key)
+                elif self._accept(h, msg, key, now, link, out) is not None and h.link == link:
+                    heard.append(msg.vehicle_id)
+            self._shards.heard(link, heard, now)
+            if out and self._slots is not None:
+                self._slots.put_many(out)
+        except Exception as e:
+            self.counters.count_drop("internal")
+            self.log.warning("batch", "fleet: state batch: %r", e)
+
+    def _accept(self, h: BusVehicleHandle, msg: VehicleState, key: str, now: float,
+                link: str | None, out: dict[str, VehicleTelemetry] | None = None
+                ) -> StateVerdict | None:
+        """Judge one state (:mod:`gcs.bus.trust`) and make it the vehicle's telemetry if it
+        is believed; ``link``: the bridge whose batch carried it; ``out``: where to leave the
+        telemetry for the state callbacks (the batch hands them over at once). Returns the
+        verdict if the state is believed (ACCEPT, or DUPLICATE: the sample again), else None."""
+        vid = h.vehicle_id
+        verdict = self.streams.judge(vid, msg.source, msg.seq, msg.connected, now, msg.stamp_s)
+        if verdict is StateVerdict.DUPLICATE:
+            return verdict
+        if verdict is StateVerdict.ACCEPT:
+            t = telemetry_of(msg, now)
+            h._state, h._telemetry = msg, t
+            if link is not None and h.link != link:
+                h.link = link
+                self._shards.move(vid, link)
+            if self._slots is not None and self._state_callbacks:
+                if out is not None:
+                    out[vid] = t
+                else:
+                    self._slots.put(vid, t)
+        else:
+            bound = self.streams.bound_source(vid)
+            self._inbox.reject(
+                key,
+                verdict.value,
+                f"state from {msg.source!r} seq {msg.seq} dropped: {vid} is served by "
+                f"{bound!r}",
+            )
+        conflict = self.streams.report_due(vid, now)
+        if conflict is not None and self._handoff is not None:
+            self._handoff.call(self._report_conflict, conflict)
+        return verdict if verdict is StateVerdict.ACCEPT else None
 
     def _on_token_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -339,6 +371,7 @@ class BusFleet:
                 alive = h._alive_tokens > 0
                 if not alive:  # the bridge closed or died: a new one's stream will be believed
                     self.streams.unbind(h.vehicle_id)
+                    h.link = None
             if self._handoff is not None and self._liveliness_callbacks:
                 self._handoff.call(self._deliver_liveliness, h.vehicle_id, alive)
         except Exception as e:

@@ -45,6 +45,7 @@ from links.base import LandedState, LinkEvent, VehicleTelemetry
 
 __all__ = [
     "MAX_PAYLOAD_BYTES",
+    "MAX_SWARM_PAYLOAD_BYTES",
     "MESSAGE_TYPES",
     "SCHEMA_VERSION",
     "BusEvent",
@@ -60,6 +61,7 @@ __all__ = [
     "PayloadError",
     "PayloadErrorKind",
     "Setpoint",
+    "ShardInfo",
     "SwarmStatus",
     "VehicleState",
     "decode",
@@ -69,6 +71,9 @@ __all__ = [
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024  # larger payloads are refused before parsing
+# ... except the swarm-wide messages: a 1000-vehicle swarm's status (allocation, slots, vehicle
+# lists) is about 80 KiB of JSON. 1 MiB leaves room and still parses in milliseconds.
+MAX_SWARM_PAYLOAD_BYTES = 1024 * 1024
 
 # Bounds are plausibility limits that keep garbage out, not flight envelopes.
 _MAX_COORD_M = 1.0e6
@@ -81,6 +86,8 @@ Position = tuple[Coord, Coord, Coord]
 Velocity = tuple[Speed, Speed, Speed]
 Seconds = Annotated[float, Field(allow_inf_nan=False, ge=-_MAX_TIME_S, le=_MAX_TIME_S)]
 Metres = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=_MAX_COORD_M)]
+# A distance to a surface: negative once a vehicle is past it (inside an obstacle, beyond a wall).
+SignedMetres = Annotated[float, Field(allow_inf_nan=False, ge=-_MAX_COORD_M, le=_MAX_COORD_M)]
 Fraction = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)]
 Volts = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1000.0)]
 Seq = Annotated[int, Field(ge=0, le=2**63 - 1)]
@@ -112,6 +119,7 @@ class BusMessage(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="ignore", allow_inf_nan=False)
     TYPE: ClassVar[str] = ""
+    MAX_BYTES: ClassVar[int] = MAX_PAYLOAD_BYTES  # refused before parsing beyond this
 
     v: Literal[1] = 1
 
@@ -143,6 +151,8 @@ class EventKind(str, enum.Enum):
     GEOFENCE = "geofence"
     # The planner side (gcs.bus.trust): states of a vehicle that contradict its bridge's stream.
     STATE_CONFLICT = "state_conflict"
+    # The planner side (gcs.bus.shards): a link process whose telemetry falls behind.
+    SHARD_BEHIND = "shard_behind"
 
     @classmethod
     def of_link(cls, event: LinkEvent) -> EventKind:
@@ -333,6 +343,17 @@ Count = Annotated[int, Field(ge=0, le=1_000_000)]
 Idents = Annotated[tuple[Ident, ...], Field(max_length=10_000)]
 
 
+class ShardInfo(BaseModel):
+    """One link process as the planner sees it (:meth:`gcs.bus.remote.BusFleet.shards`):
+    ``vehicles`` its batches carry, ``heard`` (a batch lately), ``age_max_s`` the oldest
+    telemetry of its vehicles, s (None before any)."""
+
+    model_config = ConfigDict(frozen=True, extra="ignore", allow_inf_nan=False)
+    vehicles: Count = 0
+    heard: bool = False
+    age_max_s: Seconds | None = None
+
+
 class SwarmStatus(BusMessage):
     """``P/status`` and the reply of ``P/status/query``: a :class:`MissionStatus` on the wire.
 
@@ -342,11 +363,17 @@ class SwarmStatus(BusMessage):
     be computed; ``vehicles_connected`` / ``vehicles_active`` (flying in the formation) /
     ``vehicles_lost``; ``detail`` is the status message; ``sent_s`` UNIX time, s.
     ``goal_source`` is "" for a goal of the mission file, else the live goal's sender.
-    ``goals_total``, ``vehicles_active``, ``lowest_separation_m`` and ``goal_source`` were added
-    in minor revisions of version 1: older publishers leave them out.
+    ``obstacle_distance_m`` / ``wall_distance_m`` (now) and their ``lowest_`` (over the run), m,
+    are the nearest obstacle surface and room face over the vehicles; ``slots`` vehicle id ->
+    the position of the slot it steers towards, m world ENU.
+    ``shards`` link name -> :class:`ShardInfo` (the planner's link processes).
+    ``goals_total``, ``vehicles_active``, ``lowest_separation_m``, ``goal_source``, the obstacle
+    and wall distances, ``slots`` and ``shards`` were added in minor revisions of version 1:
+    older publishers leave them out.
     """
 
     TYPE: ClassVar[str] = "swarm_status"
+    MAX_BYTES: ClassVar[int] = MAX_SWARM_PAYLOAD_BYTES
     type: Literal["swarm_status"] = "swarm_status"
     mission: Name = ""
     phase: Name
@@ -359,15 +386,24 @@ class SwarmStatus(BusMessage):
     formation_error_m: Metres | None = None
     min_separation_m: Metres | None = None
     lowest_separation_m: Metres | None = None
+    obstacle_distance_m: SignedMetres | None = None
+    lowest_obstacle_distance_m: SignedMetres | None = None
+    wall_distance_m: SignedMetres | None = None
+    lowest_wall_distance_m: SignedMetres | None = None
+    slots: Annotated[dict[Ident, Position], Field(max_length=10_000)] = Field(
+        default_factory=dict)
     vehicles_connected: Idents = ()
     vehicles_active: Idents = ()
     vehicles_lost: Idents = ()
     detail: Text = ""
     goal_source: Name = ""
+    shards: Annotated[dict[Ident, ShardInfo], Field(max_length=10_000)] = Field(
+        default_factory=dict)
     sent_s: Seconds
 
     @classmethod
-    def from_status(cls, status: MissionStatus, sent_s: float) -> SwarmStatus:
+    def from_status(cls, status: MissionStatus, sent_s: float,
+                    shards: dict[str, Any] | None = None) -> SwarmStatus:
         """The wire form of ``status``, sent at ``sent_s`` (UNIX time, s).
 
         Non-finite distances become None (unknown); the message is cut to 1024 characters.
@@ -384,11 +420,17 @@ class SwarmStatus(BusMessage):
             formation_error_m=_metres(status.formation_error_m),
             min_separation_m=_metres(status.min_separation_m),
             lowest_separation_m=_metres(status.lowest_separation_m),
+            obstacle_distance_m=_metres(status.obstacle_distance_m),
+            lowest_obstacle_distance_m=_metres(status.lowest_obstacle_distance_m),
+            wall_distance_m=_metres(status.wall_distance_m),
+            lowest_wall_distance_m=_metres(status.lowest_wall_distance_m),
+            slots={k: (float(v[0]), float(v[1]), float(v[2])) for k, v in status.slots.items()},
             vehicles_connected=tuple(status.connected),
             vehicles_active=tuple(status.active),
             vehicles_lost=tuple(status.lost),
             detail=status.message[:1024],
             goal_source=status.goal_source[:64],
+            shards={k: ShardInfo(**v) for k, v in (shards or {}).items()},
             sent_s=sent_s,
         )
 
@@ -416,7 +458,12 @@ class SwarmStatus(BusMessage):
             formation_error_m=self.formation_error_m,
             min_separation_m=self.min_separation_m,
             lowest_separation_m=self.lowest_separation_m,
+            obstacle_distance_m=self.obstacle_distance_m,
+            lowest_obstacle_distance_m=self.lowest_obstacle_distance_m,
+            wall_distance_m=self.wall_distance_m,
+            lowest_wall_distance_m=self.lowest_wall_distance_m,
             allocation=dict(self.allocation),
+            slots=dict(self.slots),
             message=self.detail,
             goal_source=self.goal_source,
         )
@@ -502,11 +549,12 @@ def _reject_constant(name: str) -> NoReturn:
     raise ValueError(f"non-finite number {name} is not allowed")
 
 
-def _envelope(raw: bytes | bytearray | memoryview | str) -> tuple[bytes | str, dict[str, Any]]:
+def _envelope(raw: bytes | bytearray | memoryview | str,
+              limit: int = MAX_PAYLOAD_BYTES) -> tuple[bytes | str, dict[str, Any]]:
     if isinstance(raw, memoryview | bytearray):
         raw = bytes(raw)
-    if len(raw) > MAX_PAYLOAD_BYTES:
-        raise PayloadError(PayloadErrorKind.TOO_LARGE, f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}")
+    if len(raw) > limit:
+        raise PayloadError(PayloadErrorKind.TOO_LARGE, f"{len(raw)} bytes > {limit}")
     try:
         obj = json.loads(raw, parse_constant=_reject_constant)
     except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, huge ints
@@ -535,7 +583,7 @@ def _validate(raw: bytes | str, model: type[M]) -> M:
 
 def decode(raw: bytes | bytearray | memoryview | str, model: type[M]) -> M:
     """Decode one payload of type ``model``; raises :class:`PayloadError`."""
-    raw, obj = _envelope(raw)
+    raw, obj = _envelope(raw, model.MAX_BYTES)
     t = obj.get("type")
     if t != model.TYPE:
         raise PayloadError(PayloadErrorKind.WRONG_TYPE, f"type={t!r}, expected {model.TYPE!r}")
@@ -544,9 +592,11 @@ def decode(raw: bytes | bytearray | memoryview | str, model: type[M]) -> M:
 
 def decode_any(raw: bytes | bytearray | memoryview | str) -> BusMessage:
     """Decode a payload of any known type; raises :class:`PayloadError`."""
-    raw, obj = _envelope(raw)
+    raw, obj = _envelope(raw, MAX_SWARM_PAYLOAD_BYTES)
     t = obj.get("type")
     model = MESSAGE_TYPES.get(t) if isinstance(t, str) else None
     if model is None:
         raise PayloadError(PayloadErrorKind.WRONG_TYPE, f"unknown type {t!r}")
+    if len(raw) > model.MAX_BYTES:
+        raise PayloadError(PayloadErrorKind.TOO_LARGE, f"{len(raw)} bytes > {model.MAX_BYTES}")
     return _validate(raw, model)

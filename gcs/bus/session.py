@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,11 +105,42 @@ class SessionOptions:
         return self.config_file is None and not self.connect and not self.listen
 
 
+# zenoh's errors end with the Rust source line that raised them ("... at /root/.cargo/git/
+# checkouts/zenoh-.../endpoint.rs:615."), and wrap JSON5 errors in Rust debug syntax.
+_RUST_AT = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+_JSON5_MESSAGE = re.compile(
+    r'(?:Json5Err\()?Message \{ msg: "(?P<msg>(?:[^"\\]|\\.)*)", location: '
+    r"(?:Some\(Location \{ line: (?P<line>\d+), column: (?P<col>\d+) \}\)|None) \}\)?")
+ENDPOINT_FORM = "PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447"
+
+
+def zenoh_message(error: object) -> str:
+    """A zenoh error as one line for a user: without Rust source paths, Rust debug syntax and
+    the multi-line pointers of the JSON5 parser."""
+
+    def message(m: re.Match[str]) -> str:
+        where = f" (line {m['line']}, column {m['col']})" if m["line"] else ""
+        return m["msg"].replace('\\"', '"') + where
+
+    text = _JSON5_MESSAGE.sub(message, _RUST_AT.sub("", str(error)))
+    if "\n" in text:  # the JSON5 parser's " --> LINE:COL", source lines, "^---", "= what"
+        at = re.search(r"-->\s*(\d+):(\d+)", text)
+        said = [ln.strip()[1:].strip() for ln in text.splitlines() if ln.strip().startswith("=")]
+        text = "; ".join(said) or text.splitlines()[0].strip()
+        if at:
+            text += f" (line {at[1]}, column {at[2]})"
+    return text.strip().rstrip(".") or "unknown zenoh error"
+
+
 def _insert(cfg: zenoh.Config, key: str, value: str, where: str) -> None:
     try:
         cfg.insert_json5(key, value)
     except Exception as e:  # zenoh raises ZError / ValueError with a terse message
-        raise BusConfigError(f"{where}: cannot set {key} = {value}: {e}") from None
+        detail = zenoh_message(e)
+        if key.endswith("endpoints"):
+            raise BusConfigError(f"{where}: bad {key.split('/')[0]} endpoint in {value}: "
+                                 f"{detail.split(': ')[0]}; write {ENDPOINT_FORM}") from None
+        raise BusConfigError(f"{where}: cannot set {key} = {value}: {detail}") from None
 
 
 def _endpoints(cfg: zenoh.Config, key: str) -> list[str]:
@@ -128,10 +160,15 @@ def build_config(options: SessionOptions) -> zenoh.Config:
     where = "bus options"
     if options.config_file is not None:
         where = str(options.config_file)
+        if not options.config_file.is_file():
+            raise BusConfigError(f"{where}: no such zenoh configuration file; check the "
+                                 "--zenoh-config path") from None
         try:
             cfg = zenoh.Config.from_file(str(options.config_file))
         except Exception as e:
-            raise BusConfigError(f"{where}: not a valid zenoh configuration: {e}") from None
+            raise BusConfigError(f"{where}: not a valid zenoh configuration: "
+                                 f"{zenoh_message(e)}; fix the file (zenoh's JSON5 "
+                                 "configuration)") from None
     else:
         cfg = zenoh.Config()
     if options.mode is not None:
@@ -169,7 +206,7 @@ def open_session(options: SessionOptions | None = None) -> zenoh.Session:
     try:
         return zenoh.open(cfg)
     except Exception as e:
-        text = str(e)
+        text = zenoh_message(e)
         if any(m in text.lower() for m in _IN_USE):
             raise EndpointInUse(_bound_endpoint(text, cfg)) from None
         if options.mode == "client" and options.connect and "unable to connect" in text.lower():
@@ -177,7 +214,18 @@ def open_session(options: SessionOptions | None = None) -> zenoh.Session:
                 f"cannot reach {', '.join(options.connect)}: nothing answers there "
                 "(is gcs start running and listening on it?)"
             ) from None
-        raise BusConfigError(f"cannot open zenoh session: {text}") from None
+        raise BusConfigError(f"cannot open zenoh session: {text}{_advice(text)}") from None
+
+
+def _advice(text: str) -> str:
+    """What to do about a zenoh session that would not open, from zenoh's words."""
+    low = text.lower()
+    if "cannot assign requested address" in low or "os error 99" in low:
+        return ("; listen on an address of this host, e.g. --listen tcp/127.0.0.1:7447 (this "
+                "host only) or tcp/0.0.0.0:7447 (every interface)")
+    if "lookup address" in low or "name or service not known" in low:
+        return f"; check the endpoint's host name (endpoints are {ENDPOINT_FORM})"
+    return ""
 
 
 def _bound_endpoint(text: str, cfg: zenoh.Config) -> str:

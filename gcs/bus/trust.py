@@ -49,6 +49,12 @@ class StateVerdict(str, enum.Enum):
     FOREIGN_SOURCE = "foreign_source"
     SEQ_REPLAY = "seq_replay"
     SEQ_JUMP = "seq_jump"
+    # The very sample already believed, heard again on the other path (a bridge sends each
+    # state in its batch and, at a lower rate, on the vehicle's own key): ignored, not counted.
+    DUPLICATE = "duplicate"
+
+
+_RECENT = 32  # accepted samples remembered per vehicle to recognise duplicates
 
 
 @dataclass(frozen=True)
@@ -102,6 +108,7 @@ class _Stream:
     last_source: str = ""
     reported_s: float = -math.inf
     total_dropped: dict[StateVerdict, int] = field(default_factory=dict)
+    recent: dict[int, float] = field(default_factory=dict)  # seq -> stamp_s, accepted
 
 
 class StateStreams:
@@ -119,15 +126,35 @@ class StateStreams:
         self._lock = threading.Lock()
 
     def judge(
-        self, vehicle_id: str, source: str, seq: int, connected: bool, now_s: float
+        self,
+        vehicle_id: str,
+        source: str,
+        seq: int,
+        connected: bool,
+        now_s: float,
+        stamp_s: float | None = None,
     ) -> StateVerdict:
-        """Accept or drop one state of ``vehicle_id`` arriving at ``now_s`` (monotonic, s)."""
+        """Accept or drop one state of ``vehicle_id`` arriving at ``now_s`` (monotonic, s).
+
+        With ``stamp_s`` (the sample's own stamp), the exact sample of the bound stream that
+        was already accepted (same source, ``seq`` and ``stamp_s``) is a
+        :attr:`StateVerdict.DUPLICATE`: the caller ignores it. Anything else out of sequence
+        is dropped and counted as before."""
         with self._lock:
             st = self._streams.setdefault(vehicle_id, _Stream())
+            if (stamp_s is not None and st.source == source
+                    and st.recent.get(seq) == stamp_s):
+                return StateVerdict.DUPLICATE
             verdict = self._verdict(st, source, seq, now_s)
             if verdict is StateVerdict.ACCEPT:
                 fresh = st.source != source or now_s - st.arrival_s > self.stale_after_s
+                if st.source != source:
+                    st.recent.clear()
                 st.source, st.seq, st.arrival_s = source, seq, now_s
+                if stamp_s is not None:
+                    st.recent[seq] = stamp_s
+                    if len(st.recent) > _RECENT:
+                        del st.recent[next(iter(st.recent))]
                 if connected:
                     st.down_since_s = None
                 elif fresh:
@@ -161,6 +188,7 @@ class StateStreams:
             st = self._streams.get(vehicle_id)
             if st is not None:
                 st.source, st.seq, st.down_since_s = None, -1, None
+                st.recent.clear()
 
     def bound_source(self, vehicle_id: str) -> str | None:
         with self._lock:

@@ -22,13 +22,14 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from gcs.bus.batch import decode_states
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace
-from gcs.bus.schema import BusEvent, PayloadError, SwarmStatus, VehicleState
+from gcs.bus.schema import BusEvent, PayloadError, ShardInfo, SwarmStatus, VehicleState
 from gcs.bus.session import SessionOptions, Undeclarable, open_session_async, undeclare
 from gcs.mission.status import MissionStatus
 
-__all__ = ["WatchModel", "watch"]
+__all__ = ["WatchModel", "subscribe", "watch"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +61,8 @@ class WatchModel:
         self.alive: dict[str, bool] = {}
         self.links: set[str] = set()
         self.status: MissionStatus | None = None
+        # link name -> the planner's view of that link process (SwarmStatus.shards)
+        self.shards: dict[str, ShardInfo] = {}
         self.events: deque[BusEvent] = deque(maxlen=max_events)
         self.counters = BusCounters()
         self.dirty: set[str] = set()
@@ -68,12 +71,21 @@ class WatchModel:
     # updates (loop thread)
 
     def on_state(self, vid: str, item: tuple[VehicleState, float]) -> None:
+        old = self.states.get(vid)
+        new = item[0]
+        # The same bridge's state heard on both paths (batch, and the vehicle's own key at a
+        # lower rate): an older one arriving late does not replace the newer.
+        if old is not None and old.source == new.source and 0 <= old.seq - new.seq < 256:
+            return
         self.states[vid], self.received_s[vid] = item
         self.dirty.add(vid)
 
     def on_status(self, _key: str, status: MissionStatus) -> None:
         self.status = status
         self.status_dirty = True
+
+    def on_shards(self, shards: dict[str, ShardInfo]) -> None:
+        self.shards = shards
 
     def on_event(self, ev: BusEvent) -> None:
         self.events.append(ev)
@@ -185,6 +197,112 @@ class WatchModel:
         return Group(*parts)
 
 
+def subscribe(
+    session: zenoh.Session,
+    m: WatchModel,
+    *,
+    on_event: Callable[[BusEvent], None] | None = None,
+) -> list[Undeclarable]:
+    """Feed ``m`` from ``session`` (states: every bridge's state batches and the vehicles' own
+    keys; status, events, liveliness tokens of ``m.keys``),
+    on the running loop; ``on_event`` is also called with each event, after ``m.on_event``.
+    Returns the declared entities (undeclare them to stop). Bad payloads are counted in
+    ``m.counters`` and dropped. Shared by ``gcs watch`` and the web view (:mod:`gcs.web`).
+    """
+    loop = asyncio.get_running_loop()
+    keys = m.keys
+    also = on_event  # the sample callback below takes the name
+    rlog = RateLimitedLog(log)
+    handoff = LoopHandoff(loop, m.counters)
+    states_in = Inbox(VehicleState, m.counters, rlog, "watch")
+    status_in = Inbox(SwarmStatus, m.counters, rlog, "watch")
+    events_in = Inbox(BusEvent, m.counters, rlog, "watch")
+    state_slots: LatestSlots[str, tuple[VehicleState, float]] = LatestSlots(handoff, m.on_state)
+    status_slot: LatestSlots[str, MissionStatus] = LatestSlots(handoff, m.on_status)
+
+    def emit_event(ev: BusEvent) -> None:
+        m.on_event(ev)
+        if also is not None:
+            also(ev)
+
+    def on_state(sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            msg = states_in.decode(key, sample.payload.to_bytes())
+            if msg is None:
+                return
+            if keys.vehicle_id_of(key) != msg.vehicle_id:
+                states_in.reject(key, "vehicle_mismatch", f"payload names {msg.vehicle_id!r}")
+                return
+            state_slots.put(msg.vehicle_id, (msg, m.monotonic()))
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-state", "watch: %r", e)
+
+    def on_batch(sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            m.counters.count_received()
+            try:
+                batch = decode_states(sample.payload.to_bytes())
+            except PayloadError as e:
+                states_in.reject(key, e.kind.value, str(e))
+                return
+            if keys.batch_link_of(key) != batch.source:
+                states_in.reject(key, "source_mismatch", f"batch names {batch.source!r}")
+                return
+            now = m.monotonic()
+            for msg in batch.states:
+                state_slots.put(msg.vehicle_id, (msg, now))
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-batch", "watch: %r", e)
+
+    def on_status(sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            msg = status_in.decode(key, sample.payload.to_bytes())
+            if msg is None:
+                return
+            try:
+                status = msg.to_status()
+            except PayloadError as e:  # a phase this reader does not know
+                status_in.reject(key, e.kind.value, str(e))
+                return
+            status_slot.put("status", status)
+            handoff.call(m.on_shards, dict(msg.shards))
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-status", "watch: %r", e)
+
+    def on_event(sample: zenoh.Sample) -> None:
+        try:
+            msg = events_in.decode(str(sample.key_expr), sample.payload.to_bytes())
+            if msg is not None:
+                handoff.call(emit_event, msg)
+        except Exception as e:
+            m.counters.count_drop("internal")
+            rlog.warning("watch-event", "watch: %r", e)
+
+    def on_token(sample: zenoh.Sample) -> None:
+        handoff.call(m.on_token, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+    entities: list[Undeclarable] = []
+    try:
+        entities.append(session.declare_subscriber(keys.all_states, on_state))
+        entities.append(session.declare_subscriber(keys.all_state_batches, on_batch))
+        entities.append(session.declare_subscriber(keys.status, on_status))
+        entities.append(session.declare_subscriber(keys.events, on_event))
+        lv = session.liveliness()
+        entities.append(lv.declare_subscriber(keys.all_alive, on_token, history=True))
+        entities.append(lv.declare_subscriber(keys.all_links, on_token, history=True))
+    except BaseException:
+        for e in entities:
+            undeclare(e)
+        raise
+    return entities
+
+
 async def watch(
     options: SessionOptions,
     keys: KeySpace,
@@ -211,69 +329,14 @@ async def watch(
     if session is None:
         session = await open_session_async(options)
     m = model or WatchModel(keys, loss_timeout_s=loss_timeout_s)
-    rlog = RateLimitedLog(log)
-    handoff = LoopHandoff(loop, m.counters)
-    states_in = Inbox(VehicleState, m.counters, rlog, "watch")
-    status_in = Inbox(SwarmStatus, m.counters, rlog, "watch")
-    events_in = Inbox(BusEvent, m.counters, rlog, "watch")
-    state_slots: LatestSlots[str, tuple[VehicleState, float]] = LatestSlots(handoff, m.on_state)
-    status_slot: LatestSlots[str, MissionStatus] = LatestSlots(handoff, m.on_status)
 
     def emit_event(ev: BusEvent) -> None:
-        m.on_event(ev)
         if plain:
             print(m.event_line(ev), file=out, flush=True)
 
-    def on_state(sample: zenoh.Sample) -> None:
-        try:
-            key = str(sample.key_expr)
-            msg = states_in.decode(key, sample.payload.to_bytes())
-            if msg is None:
-                return
-            if keys.vehicle_id_of(key) != msg.vehicle_id:
-                states_in.reject(key, "vehicle_mismatch", f"payload names {msg.vehicle_id!r}")
-                return
-            state_slots.put(msg.vehicle_id, (msg, m.monotonic()))
-        except Exception as e:
-            m.counters.count_drop("internal")
-            rlog.warning("watch-state", "watch: %r", e)
-
-    def on_status(sample: zenoh.Sample) -> None:
-        try:
-            key = str(sample.key_expr)
-            msg = status_in.decode(key, sample.payload.to_bytes())
-            if msg is None:
-                return
-            try:
-                status = msg.to_status()
-            except PayloadError as e:  # a phase this reader does not know
-                status_in.reject(key, e.kind.value, str(e))
-                return
-            status_slot.put("status", status)
-        except Exception as e:
-            m.counters.count_drop("internal")
-            rlog.warning("watch-status", "watch: %r", e)
-
-    def on_event(sample: zenoh.Sample) -> None:
-        try:
-            msg = events_in.decode(str(sample.key_expr), sample.payload.to_bytes())
-            if msg is not None:
-                handoff.call(emit_event, msg)
-        except Exception as e:
-            m.counters.count_drop("internal")
-            rlog.warning("watch-event", "watch: %r", e)
-
-    def on_token(sample: zenoh.Sample) -> None:
-        handoff.call(m.on_token, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-
     entities: list[Undeclarable] = []
     try:
-        entities.append(session.declare_subscriber(keys.all_states, on_state))
-        entities.append(session.declare_subscriber(keys.status, on_status))
-        entities.append(session.declare_subscriber(keys.events, on_event))
-        lv = session.liveliness()
-        entities.append(lv.declare_subscriber(keys.all_alive, on_token, history=True))
-        entities.append(lv.declare_subscriber(keys.all_links, on_token, history=True))
+        entities = subscribe(session, m, on_event=emit_event)
         period = 1.0 / refresh_hz
         end = None if duration_s is None else loop.time() + duration_s
         if plain:

@@ -22,20 +22,41 @@ class UserError(Exception):
 
 
 class ExitCode(enum.IntEnum):
-    """The exit status of every ``gcs`` subcommand."""
+    """The exit status of every ``gcs`` subcommand (for a mission, :func:`mission_exit`)."""
 
-    OK = 0  # done; for a mission: it completed
-    INCOMPLETE = 1  # a mission ran to its end without completing
+    OK = 0  # done; for a mission: every goal reached, every vehicle landed and disarmed, safely
+    ABORTED = 1  # a mission aborted after take-off, or a vehicle not landed and disarmed
+    INCOMPLETE = 1  # (the former name of ABORTED)
     USER_ERROR = 2  # a UserError (also what argparse exits with on a bad option)
-    UNSAFE = 3  # a mission broke a safety distance (even if it completed)
+    UNSAFE = 3  # a mission broke a safety distance (whatever else happened)
+    REFUSED = 4  # a mission refused before anything took off (connect, preflight, arming)
+    ON_REQUEST = 5  # an operator changed the plan: gcs land before the last goal, or live goals
     INTERRUPTED = 130  # stopped by Ctrl-C or SIGTERM before it was done (128 + SIGINT)
 
 
-def mission_exit(completed: bool, safe: bool) -> ExitCode:
-    """A mission's exit status: unsafe before incomplete, since it matters more."""
+# MissionSummary.outcome -> exit status (gcs.mission.status.OUTCOMES lists the outcomes).
+_OUTCOME_EXIT = {
+    "completed": ExitCode.OK,
+    "live goals": ExitCode.ON_REQUEST,
+    "landed before the last goal": ExitCode.ON_REQUEST,
+    "refused": ExitCode.REFUSED,
+    "failed": ExitCode.ABORTED,
+    "not all landed": ExitCode.ABORTED,
+    "interrupted": ExitCode.INTERRUPTED,
+}
+
+
+def mission_exit(completed: bool, safe: bool, outcome: str | None = None) -> ExitCode:
+    """A mission's exit status: unsafe before anything else but Ctrl-C, since it matters more;
+    then by its ``outcome`` (without one, as for a batch of missions: OK if ``completed``,
+    else ABORTED)."""
+    if outcome == "interrupted":
+        return ExitCode.INTERRUPTED
     if not safe:
         return ExitCode.UNSAFE
-    return ExitCode.OK if completed else ExitCode.INCOMPLETE
+    if outcome is None:
+        return ExitCode.OK if completed else ExitCode.ABORTED
+    return _OUTCOME_EXIT.get(outcome, ExitCode.ABORTED)
 
 
 ArgumentAdder = Callable[[argparse.ArgumentParser], object]

@@ -1,10 +1,10 @@
-"""The live service's subcommands (start, sim, link, watch, goal, land, status): their
-arguments, registered on the ``gcs`` parser by :mod:`gcs.cli.main`.
+"""The live service's subcommands (start, sim, link, router, watch, goal, land, status, web,
+replay): their arguments, registered on the ``gcs`` parser by :mod:`gcs.cli.main`.
 
 Standard library only (and :mod:`gcs.cli.common`). The code that runs them
 (:mod:`gcs.cli.commands.service`, :mod:`~gcs.cli.commands.simulator`,
 :mod:`~gcs.cli.commands.bus_clients`) brings zenoh, the links and their protocol stacks
-(pymavlink; cflib and mavsdk when a mission names them) with it, so each one is imported only
+(pymavlink; cflib when a mission names Crazyflies) with it, so each one is imported only
 when its subcommand runs: ``gcs --help`` and the fast-time commands load without the network
 stack.
 """
@@ -50,20 +50,61 @@ def _start(args: argparse.Namespace) -> int:
     return service.start(args)
 
 
+# `gcs start`'s exit statuses (gcs.cli.common.ExitCode, decided by mission_exit), for --help.
+START_EPILOG = """\
+exit status:
+  0    completed: every goal of the mission reached, every vehicle landed and disarmed
+  1    aborted after take-off (a goal or the landing timed out, every vehicle lost, a
+       command refused in flight), or a vehicle did not end landed and disarmed (lost in
+       the air, still armed): the summary says which and how it ended
+  2    a mistake to fix (mission file, option, port): one line says what to do
+  3    unsafe: a distance of the mission's safety: section was broken (whatever else)
+  4    refused: nothing took off (vehicles not heard in time, the preflight check refused
+       the start positions, a vehicle refused to arm)
+  5    on request: an operator changed the plan (gcs land before the last goal, or live
+       goals in place of the mission's), and everyone landed and disarmed
+  130  interrupted by Ctrl-C or SIGTERM: everyone was told to land; summary written
+"""
+
+
 def _register_start(sub: Subparsers, name: str) -> None:
-    p = sub.add_parser(name, help="fly a mission (simulated vehicles for sim:// links)")
-    p.add_argument("--mission", required=True)
+    p = sub.add_parser(name, help="fly a mission (simulated vehicles for sim:// links)",
+                       description="Fly a mission with a live display (stderr): the swarm's "
+                       "figures against the mission's safety margins and one row per vehicle; "
+                       "a summary at the end, also after Ctrl-C.",
+                       epilog=START_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mission", required=True, metavar="M", help="the mission file (YAML)")
     p.add_argument("--sim", action="store_true",
                    help="fly every vehicle on simulated vehicles, whatever its link says")
-    p.add_argument("--summary", metavar="FILE.json")
+    p.add_argument("--summary", metavar="FILE.json",
+                   help="write the mission's summary there when it ends (also on Ctrl-C)")
     p.add_argument("--log", metavar="FILE.jsonl", help="per-step flight log (gcs report reads it)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="every MAVLink frame in and out")
     p.add_argument("--planner-only", action="store_true",
                    help="plan over the bus only; the links run in `gcs link` processes")
-    p.add_argument("--quiet", "-q", action="store_true")
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no live display and no summary table (the exit status tells)")
     p.add_argument("--verbose", "-v", action="store_true", help="log every event")
     _add_bus_arguments(p, listens=True)
+    _add_web_arguments(p)
     p.set_defaults(func=_start)
+
+
+# gcs.web.embed.DEFAULT_HOST/DEFAULT_PORT, spelled out here (this module may not import aiohttp).
+WEB_DEFAULT = "127.0.0.1:8765"
+
+
+def _add_web_arguments(p: argparse.ArgumentParser) -> None:
+    """``gcs start``'s web view options."""
+    g = p.add_argument_group(f"web view (default: served on http://{WEB_DEFAULT}, this host "
+                             "only; docs/web.md)")
+    w = g.add_mutually_exclusive_group()
+    w.add_argument("--web", metavar="HOST:PORT",
+                   help=f"serve the web view on this address (default {WEB_DEFAULT}); "
+                        "anything but loopback needs the operator's own authentication in front")
+    w.add_argument("--no-web", action="store_true", help="serve no web view")
+    g.add_argument("--web-read-only", action="store_true",
+                   help="the web view shows the swarm but sends no goal and no land request")
 
 
 def _lazy_parser(sub: Subparsers, name: str, help: str,
@@ -97,7 +138,9 @@ def _register_sim(sub: Subparsers, name: str) -> None:
                      "--autopilot ardupilot) as a process of their own", _sim_arguments)
     p.add_argument("--mission", help="take the vehicles' count, start positions, system ids, "
                                      "datum and origins (and, without --autopilot, the kind) "
-                                     "from this mission")
+                                     "from this mission; vehicles on udpin://HOST:PORT links "
+                                     "send to their link's port (one socket per port, so "
+                                     "--gcs-port does not apply)")
     p.set_defaults(func=_sim)
 
 
@@ -108,10 +151,25 @@ def _link(args: argparse.Namespace) -> int:
     return service.link(args)
 
 
+def _positive_hz(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.1 <= value <= 200.0:
+        raise argparse.ArgumentTypeError(f"expected a rate of 0.1..200 Hz, got {text!r}")
+    return value
+
+
 def _register_link(sub: Subparsers, name: str) -> None:
     p = sub.add_parser(name, help="bridge vehicles to the bus as a process of its own")
     p.add_argument("--mission", help="serve this mission's vehicles (or --vehicles of them)")
-    p.add_argument("--vehicles", metavar="ID,ID", help="only these vehicles of the mission")
+    p.add_argument("--vehicles", metavar="SLICE",
+                   help="serve only this shard of the mission's vehicles: ids and ranges, "
+                        "e.g. uav1..uav250 or uav1..uav10,uav20,lead")
+    p.add_argument("--position-hz", type=_positive_hz, metavar="HZ",
+                   help="LOCAL_POSITION_NED rate asked of each MAVLink vehicle, Hz (default "
+                        "30); lower it for large shards")
     p.add_argument("--uri", help="a link URI, e.g. udpin://0.0.0.0:14540 (without --mission)")
     p.add_argument("--vehicle", action="append", metavar="ID[:SYSID]",
                    help="a vehicle on --uri (repeatable)")
@@ -122,9 +180,9 @@ def _register_link(sub: Subparsers, name: str) -> None:
                    help="the room's corners in m, ENU (without --mission): set points are kept "
                         "inside it and a vehicle beyond it is landed")
     p.add_argument("--v-max", type=float, metavar="M/S",
-                   help="set-point speed limit (without --mission; default 0.5)")
+                   help="set-point speed limit, m/s (without --mission; default 0.5)")
     p.add_argument("--sim", action="store_true", help="serve simulated vehicles instead")
-    p.add_argument("--verbose", "-v", action="store_true")
+    p.add_argument("--verbose", "-v", action="store_true", help="log every event")
     _add_bus_arguments(p)
     p.set_defaults(func=_link)
 
@@ -132,8 +190,9 @@ def _register_link(sub: Subparsers, name: str) -> None:
 def _client_parser(sub: Subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help_)
     p.add_argument("--mission", help="the mission (for its bus prefix)")
-    p.add_argument("--mission-name", default="default",
-                   help="bus prefix swarm/<name> when there is no --mission")
+    p.add_argument("--mission-name", metavar="NAME",
+                   help="bus prefix swarm/NAME when there is no --mission (default: the one "
+                        "planner the bus reaches, else swarm/default)")
     _add_bus_arguments(p)
     return p
 
@@ -177,8 +236,8 @@ def _register_goal(sub: Subparsers, name: str) -> None:
     p = _client_parser(sub, name, "send a new live goal (x y z, m, world ENU); the planner "
                                   "checks it as it checked the mission's goals and answers "
                                   "accepted (exit 0) or refused with the reason (exit 2)")
-    for axis in ("x", "y", "z"):
-        p.add_argument(axis, type=float)
+    for axis, direction in (("x", "east"), ("y", "north"), ("z", "up")):
+        p.add_argument(axis, type=float, help=f"goal {axis}, m {direction} (world ENU)")
     p.add_argument("--sender", metavar="NAME",
                    help="who sends the goal, as the planner records it in the summary "
                         "(default: user@host)")
@@ -188,6 +247,45 @@ def _register_goal(sub: Subparsers, name: str) -> None:
 def _register_land(sub: Subparsers, name: str) -> None:
     p = _client_parser(sub, name, "land every vehicle")
     p.set_defaults(func=_land)
+
+
+def _web(args: argparse.Namespace) -> int:
+    # Imported on use: zenoh, aiohttp.
+    from gcs.cli.commands import web
+
+    return web.web(args)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    # Imported on use: aiohttp.
+    from gcs.cli.commands import web
+
+    return web.replay(args)
+
+
+def _register_web(sub: Subparsers, name: str) -> None:
+    p = _client_parser(sub, name, "serve the web view (map, side view, vehicles, safety "
+                                  "distances, goals by click) of a running swarm, from the bus")
+    p.add_argument("--listen-http", metavar="HOST:PORT", default=WEB_DEFAULT,
+                   help=f"the page's address (default {WEB_DEFAULT}: this host only; anything "
+                        "else needs the operator's own authentication in front)")
+    p.add_argument("--read-only", action="store_true",
+                   help="show the swarm but send no goal and no land request")
+    p.add_argument("--sender", metavar="NAME",
+                   help="who sends the page's goals, as the planner records it "
+                        "(default: web:user@host)")
+    p.set_defaults(func=_web)
+
+
+def _register_replay(sub: Subparsers, name: str) -> None:
+    p = sub.add_parser(name, help="play a step log (--log of gcs start or gcs simulate) into "
+                                  "the web view: play, pause, speed, seek")
+    p.add_argument("log", metavar="LOG.jsonl", help="the step log to play")
+    p.add_argument("--http", metavar="HOST:PORT", default=WEB_DEFAULT,
+                   help=f"the page's address (default {WEB_DEFAULT})")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="playback speed, times real time (0.25 to 8; default 1)")
+    p.set_defaults(func=_replay)
 
 
 def _register_status(sub: Subparsers, name: str) -> None:
@@ -235,15 +333,38 @@ def _register_keys(sub: Subparsers, name: str) -> None:
     p.set_defaults(func=_keys)
 
 
+def _router(args: argparse.Namespace) -> int:
+    # Imported on use (see the module docstring): zenoh.
+    from gcs.cli.commands import router
+
+    return router.run(args)
+
+
+def _router_arguments(p: argparse.ArgumentParser) -> None:
+    # Imported when `gcs router` is parsed (as `gcs sim`'s): the router's module defines them.
+    from gcs.cli.commands.router import add_arguments
+
+    add_arguments(p)
+
+
+def _register_router(sub: Subparsers, name: str) -> None:
+    p = _lazy_parser(sub, name, "a zenoh router that the planner, the link processes and the "
+                     "tools connect to (--connect ENDPOINT; docs/scaleout.md)", _router_arguments)
+    p.set_defaults(func=_router)
+
+
 # (subcommand name, function that adds it to the ``gcs`` subparsers), in the order of --help.
 COMMANDS: list[tuple[str, Callable[[Subparsers, str], None]]] = [
     ("start", _register_start),
     ("sim", _register_sim),
     ("link", _register_link),
+    ("router", _register_router),
     ("watch", _register_watch),
     ("goal", _register_goal),
     ("land", _register_land),
     ("status", _register_status),
+    ("web", _register_web),
+    ("replay", _register_replay),
     ("impair", _register_impair),
     ("keys", _register_keys),
 ]

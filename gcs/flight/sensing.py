@@ -63,8 +63,10 @@ class HandleFeed:
     def __init__(self, handles: Mapping[str, VehicleHandle]) -> None:
         self._handles = handles
         self._seen: dict[str, tuple[float, float]] = {}
+        self._drained_at: float | None = None
 
     def drain(self, now: float) -> list[VehicleTelemetry]:
+        self._drained_at = now
         out = []
         for vid, h in self._handles.items():
             tel = h.telemetry()
@@ -74,6 +76,18 @@ class HandleFeed:
             if self._seen.get(vid) != key:
                 self._seen[vid] = key
                 out.append(tel)
+        return out
+
+    def ages(self, ids: Sequence[str]) -> list[float | None]:
+        """Each vehicle's telemetry age at the last :meth:`drain`, s (its ``now`` minus the
+        newest sample's ``received_s``, the same clock in the service and in fast time); None
+        for a vehicle never heard."""
+        now = self._drained_at
+        out: list[float | None] = []
+        for vid in ids:
+            h = self._handles.get(vid)
+            tel = None if h is None else h.telemetry()
+            out.append(None if tel is None or now is None else max(0.0, now - tel.received_s))
         return out
 
 

@@ -204,12 +204,14 @@ class ControlStep:
             report = safety if safety is not None else (
                 plan.safety if plan is not None else None)
             full = plan is not None and len(plan.assign) == len(obs.ids)
+            ages = getattr(self.feed, "ages", None)  # live feeds know each sample's age
             ferr = plan.formation_error if plan is not None else math.nan
             self.log_writer.step(t, phase, self.tracker.goal_index if goal is not None else None,
                                  goal, obs.ids, obs.positions, u,
                                  plan.assign if full and plan is not None else None,
                                  ferr, obs.separation_m, obs.obstacle_distance_m,
-                                 safety=None if report is None else report.as_dict())
+                                 safety=None if report is None else report.as_dict(),
+                                 telemetry_age=None if ages is None else ages(obs.ids))
         return obs
 
     def cancel(self) -> None:

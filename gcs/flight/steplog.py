@@ -5,12 +5,16 @@ streamed and flushed as it goes, so an interrupted run loses nothing already flo
 language can read it. Record fields (units: s, m, m/s; world ENU):
 
 - header: ``{"type": "header", "version": 1, "mission": name, "vehicle_ids": [...],
-  "arena": {"lo": [..], "hi": [..]}, "obstacles": [...], "goals": [[x, y, z], ...]}``
+  "arena": {"lo": [..], "hi": [..]}, "obstacles": [...], "goals": [[x, y, z], ...],
+  "formation": {...}, "safety": {"filter", "min_separation_m", "obstacle_margin_m",
+  "wall_margin_m"}}`` (``safety`` since the figures draw the margins; older logs lack it)
 - step: ``{"type": "step", "t": s, "phase": str, "goal_index": int | null, "goal": [x,y,z] | null,
   "ids": [...], "positions": [[x,y,z], ...], "velocities": [[vx,vy,vz], ...] (commanded),
   "assign": [slot, ...], "formation_error": m, "min_separation": m, "min_obstacle_distance": m,
   "safety": {"changed_max_mps", "changed", "active": [[kind, vehicle, other], ...],
-  "active_count", "infeasible": [...]} (with the safety filter on)}``
+  "active_count", "infeasible": [...]} (with the safety filter on), "telemetry_age": [s | null,
+  ...] (parallel to "ids": each vehicle's newest telemetry's age when the step ingested it;
+  null: never heard; live runs, since issue 13)}``
 - event: ``{"type": "event", "t": s, "event": str, "detail": str}``
 """
 
@@ -32,6 +36,7 @@ def mission_header(mission: Any) -> dict[str, Any]:
     """The header of a log of ``mission`` (a :class:`~gcs.mission.Mission`): what
     ``gcs report`` needs to draw it without the mission file."""
     room = mission.arena
+    safe = mission.safety
     return {
         "mission": mission.name,
         "vehicle_ids": [v.id for v in mission.vehicle_list()],
@@ -39,6 +44,9 @@ def mission_header(mission: Any) -> dict[str, Any]:
         "obstacles": [o.model_dump() for o in mission.obstacles],
         "goals": [list(map(float, g)) for g in mission.flight_goals()],
         "formation": mission.formation.model_dump(),
+        "safety": {"filter": bool(safe.filter), "min_separation_m": float(safe.min_separation_m),
+                   "obstacle_margin_m": float(safe.obstacle_margin_m),
+                   "wall_margin_m": float(safe.wall_margin_m)},
     }
 
 
@@ -77,6 +85,7 @@ class StepLogWriter:
         min_separation: float,
         min_obstacle_distance: float,
         safety: dict[str, Any] | None = None,
+        telemetry_age: Sequence[float | None] | None = None,
     ) -> None:
         rec = {
             "type": "step",
@@ -94,6 +103,8 @@ class StepLogWriter:
         }
         if safety is not None:
             rec["safety"] = safety
+        if telemetry_age is not None:
+            rec["telemetry_age"] = [None if a is None else _num(a) for a in telemetry_age]
         self._write(rec)
 
     def event(self, t: float, event: str, detail: str = "") -> None:
@@ -115,6 +126,9 @@ class FlightLog:
     header: dict[str, Any]
     steps: list[dict[str, Any]] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
+    # Line numbers (1-based) that were not a JSON record: a run cut short leaves a partial
+    # last line; the reader keeps everything else.
+    skipped_lines: list[int] = field(default_factory=list)
 
     def series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(t, value) arrays for a scalar step field; missing values are NaN."""
@@ -136,35 +150,79 @@ class LogError(Exception):
     pass
 
 
-def _records(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
-    with path.open(encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            line = line.strip()
+_WHOSE = "written by `gcs start --log` or `gcs simulate --log`"
+_WHAT = f"not a flight log (the JSON lines step log {_WHOSE})"
+
+
+def _not_a_log(p: Path) -> LogError:
+    if p.suffix.lower() == ".tlog":
+        return LogError(f"{p} is {_WHAT}; a .tlog is MAVLink telemetry: open it with MAVProxy "
+                        "or QGroundControl")
+    return LogError(f"{p} is {_WHAT}; pass the file given to --log")
+
+
+def _records(path: Path, skipped: list[int]) -> Iterator[dict[str, Any]]:
+    """The JSON records of ``path``; numbers of lines that are not one go to ``skipped``.
+
+    A file that is not UTF-8 text before its header (a .tlog, an image) is not a log at all:
+    :class:`LogError`. After the header, a bad line (a partial last line of a run cut short)
+    is skipped.
+    """
+    seen_header = False
+    with path.open("rb") as f:
+        for n, raw in enumerate(f, 1):
+            try:
+                line = raw.decode("utf-8").strip()
+            except UnicodeDecodeError:
+                if not seen_header:
+                    raise _not_a_log(path) from None
+                skipped.append(n)
+                continue
             if not line:
                 continue
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError:
-                # A run cut short can leave a partial last line; everything before it counts.
+                if not seen_header:
+                    raise _not_a_log(path) from None
+                skipped.append(n)
                 continue
-            if isinstance(rec, dict):
-                yield n, rec
+            if not isinstance(rec, dict):
+                if not seen_header:
+                    raise _not_a_log(path)
+                skipped.append(n)
+                continue
+            seen_header = seen_header or rec.get("type") == "header"
+            yield rec
 
 
 def read_log(path: str | Path) -> FlightLog:
+    """Read a step log. :class:`LogError` (one line: what is wrong; what to pass) for a missing
+    file, a folder, an empty file, a file that is not a step log, one without a header."""
     p = Path(path)
+    if p.is_dir():
+        raise LogError(f"{p} is a folder, not a step log; pass the file {_WHOSE}")
     if not p.is_file():
-        raise LogError(f"{p}: no such log file")
+        raise LogError(f"{p}: no such log file; pass the file {_WHOSE}")
+    try:
+        empty = p.stat().st_size == 0
+    except OSError as exc:
+        raise LogError(f"cannot read {p} ({exc.strerror}); pass a step log you can read") from None
+    if empty:
+        raise LogError(f"{p} is empty (the run wrote nothing); pass a step log {_WHOSE}")
     header: dict[str, Any] | None = None
     log = FlightLog(header={})
-    for _, rec in _records(p):
-        kind = rec.get("type")
-        if kind == "header":
-            header = rec
-        elif kind == "step":
-            log.steps.append(rec)
-        elif kind == "event":
-            log.events.append(rec)
+    try:
+        for rec in _records(p, log.skipped_lines):
+            kind = rec.get("type")
+            if kind == "header":
+                header = rec
+            elif kind == "step":
+                log.steps.append(rec)
+            elif kind == "event":
+                log.events.append(rec)
+    except OSError as exc:
+        raise LogError(f"cannot read {p} ({exc.strerror}); pass a step log you can read") from None
     if header is None:
         raise LogError(f"{p}: not a flight log (no header line); expected a --log file written "
                        "by gcs simulate or gcs start")

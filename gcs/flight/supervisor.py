@@ -43,6 +43,7 @@ from gcs.flight.sensing import (
 from gcs.flight.step import Belief, ControlStep
 from gcs.flight.tracker import MissionTracker
 from gcs.flight.verdict import SafetyJudge
+from gcs.flight.waiting import missing_by_shard, shard_of, waiting_message
 from gcs.formation.allocation import FAST_MIN_N, warm_up
 from gcs.formation.obstacles import Sphere
 from gcs.formation.planner import Planner, PlannerConfig, PlanStep
@@ -83,11 +84,15 @@ class FlightRules:
             in a worker thread (live); fast time keeps it in the loop, which is deterministic.
         status_period_s: publish the status at most this often, s of the supervisor's clock
             (0: every step).
+        judge_final_states: a run whose vehicles did not all end landed and disarmed (one lost
+            in the air, still armed) is not completed (live: ``gcs start``); fast time takes a
+            removed vehicle out of its world, so nothing is left flying there.
     """
 
     takeoff_tolerance_m: float = 0.15
     offloop_allocation: bool = True
     status_period_s: float = 0.0
+    judge_final_states: bool = False
 
 
 StatusListener = Callable[[MissionStatus], None]
@@ -275,6 +280,17 @@ class Supervisor(LandingMixin):
             # Say, per missing vehicle, what its link saw (nothing heard where, no position,
             # autopilot not recognised, not placed...).
             missing = [v for v in self.active if not healthy(v)]
+            if len(missing) > _NAMED_MISSING:
+                # A large swarm: one line by shard, each group a slice with one vehicle's
+                # diagnosis, not a paragraph per vehicle.
+                groups = missing_by_shard(self.mission, missing,
+                                          lambda v: shard_of(self.handles.get(v)))
+                first = [ids[0] for _, ids in groups]
+                said = await asyncio.gather(*(self._explain(v) for v in first))
+                raise MissionAborted(waiting_message(
+                    "connect", self.mission.timeouts.connect_s, self.mission, missing,
+                    self.handles, {v: t or "no diagnosis from its link"
+                                   for v, t in zip(first, said, strict=True)})) from None
             told = await asyncio.gather(*(self._explain(v) for v in missing))
             why = [f"{v}: {text or 'no diagnosis from its link'}"
                    for v, text in zip(missing, told, strict=True)]
@@ -307,10 +323,16 @@ class Supervisor(LandingMixin):
         self._publish(phase=Phase.ARM, message="arming")
         failed = await self._all("arm", self.active, lambda h: h.arm())
         if failed:
+            # Nothing flies: the vehicles that did arm are disarmed again, not left armed on
+            # the floor until their autopilot gives up.
+            armed = [v for v in self.active if v not in failed]
+            if armed:
+                await self._all("disarm", armed, lambda h: h.disarm())
             raise MissionAborted("arming refused by " + "; ".join(
                 f"{v} ({e})" for v, e in failed.items()))
         self._publish(phase=Phase.TAKEOFF, message=f"taking off to {alt:g} m")
         self._airborne.update(self.active)
+        self.tracker.took_off = True  # from here on, a failure is an abort, not a refusal
         # With the safety filter the autopilots only hop off the floor; the climb is flown
         # under the filter, as everything after it.
         filtered = self.control.safety_filter is not None
@@ -450,15 +472,26 @@ class Supervisor(LandingMixin):
 
     def _publish_step(self, goal: np.ndarray, belief: Belief, obs: Observation,
                       plan: PlanStep | None) -> None:
+        # On the step that reached a goal, goal_index already names the next one: show its
+        # position with it (the last goal's stays shown once there is none).
+        upcoming = self.tracker.current_goal
+        shown = goal if upcoming is None else upcoming
         self._publish(
             force=False, goal_index=self.tracker.goal_index,
             goal_source=self.tracker.goal_source,
-            goal=tuple(float(x) for x in goal),
+            goal=tuple(float(x) for x in shown),
             formation_error_m=None if plan is None else plan.formation_error,
             min_separation_m=_finite(obs.separation_m),
             lowest_separation_m=_finite(self.tracker.min_separation),
+            obstacle_distance_m=None if plan is None else _least(plan.obstacle_distance),
+            lowest_obstacle_distance_m=_finite(self.tracker.min_obstacle_distance),
+            wall_distance_m=None if plan is None else _least(plan.wall_distance),
+            lowest_wall_distance_m=_finite(self.tracker.min_wall_distance),
             allocation={} if plan is None else dict(zip(
-                belief.known_ids, (int(a) for a in plan.assign), strict=True)))
+                belief.known_ids, (int(a) for a in plan.assign), strict=True)),
+            slots={} if plan is None else {
+                vid: (round(float(p[0]), 3), round(float(p[1]), 3), round(float(p[2]), 3))
+                for vid, p in zip(belief.known_ids, plan.slots, strict=True)})
 
     async def _filtered_vertical(self, phase: Phase, target: float, speed: float,
                                  deadline: float, floor: bool = True) -> bool:
@@ -494,7 +527,13 @@ class Supervisor(LandingMixin):
             await self.arm_and_takeoff()
             await self.fly_goals()
             await self.land_all()
-            self.tracker.completed = self.tracker.goals_reached == self.tracker.goals_total
+            # A vehicle lost in the air (or still armed) is not a completed mission, whatever
+            # the others reached: say which and how it ended.
+            if self.rules.judge_final_states:
+                self.tracker.stranded = tuple(f"{v}: {o.describe()}" for v, o
+                                              in self.final_states().items() if not o.down)
+            self.tracker.completed = (self.tracker.goals_reached == self.tracker.goals_total
+                                      and not self.tracker.stranded)
             self._publish(phase=Phase.DONE, message=self.tracker.outcome_message())
         except MissionAborted as exc:
             self.tracker.failure = str(exc)
@@ -518,14 +557,35 @@ class Supervisor(LandingMixin):
         except MissionAborted as exc:
             self._event(MissionEvent.LAND_TIMEOUT, str(exc))
 
-    def summary(self) -> MissionSummary:
+    def final_states(self) -> dict[str, VehicleOutcome]:
+        """Each vehicle as last heard, now: armed, landed state, lost (not heard for the link's
+        timeout) and how long ago it was last heard."""
+        now = self.clock.now()
         final = {}
         for vid, h in self.handles.items():
             tel = h.telemetry()
-            final[vid] = VehicleOutcome(armed=None if tel is None else tel.armed,
-                                        landed=None if tel is None else tel.landed.value)
-        return self.tracker.summary(vehicles_final=final)
+            if tel is None:
+                final[vid] = VehicleOutcome(armed=None, landed=None)  # never heard
+                continue
+            final[vid] = VehicleOutcome(armed=tel.armed, landed=tel.landed.value,
+                                        lost=not h.connected(),
+                                        silent_s=round(max(0.0, now - tel.received_s), 1))
+        return final
+
+    def summary(self) -> MissionSummary:
+        return self.tracker.summary(vehicles_final=self.final_states())
+
+
+# Up to this many vehicles missing at connect are explained one by one; more, by shard.
+_NAMED_MISSING = 8
 
 
 def _finite(x: float | None) -> float | None:
     return x if x is not None and np.isfinite(x) else None
+
+
+def _least(x: np.ndarray) -> float | None:
+    """The smallest finite entry of ``x`` (m), or None (no vehicle, or no obstacle)."""
+    finite = np.asarray(x, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    return float(finite.min()) if len(finite) else None

@@ -47,6 +47,11 @@ class MissionTracker:
     completed: bool = False
     failure: str | None = None
     interrupted: bool = False
+    # The take-off was commanded: a failure before it is a refusal (nothing flew).
+    took_off: bool = False
+    # Vehicles that did not end landed and disarmed, with how each ended ("c: lost in the air,
+    # armed ..."): the run is then not "completed" whatever it reached.
+    stranded: tuple[str, ...] = ()
     first_violation: SafetyViolation | None = None
     live_goals: LiveGoalLog | None = None  # every live goal received (OperatorRequests.attach)
     live: LiveGoal | None = None  # the live goal flown now
@@ -188,7 +193,9 @@ class MissionTracker:
         if self.interrupted:
             return "interrupted"
         if self.failure is not None:
-            return "failed"
+            return "failed" if self.took_off else "refused"
+        if self.stranded:
+            return "not all landed"
         if self.completed:
             return "completed"
         if self.done:
@@ -197,6 +204,8 @@ class MissionTracker:
 
     def outcome_message(self) -> str:
         """The final status line of a run that landed normally."""
+        if self.stranded:
+            return "not landed and disarmed: " + "; ".join(self.stranded)
         if self.completed:
             return "mission complete"
         if self.done and self.goals_skipped:

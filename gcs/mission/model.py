@@ -45,20 +45,39 @@ class Mission(Section):
     :func:`gcs.mission.parse_mission` (a mapping), which turn a fault into a one-line
     :class:`~gcs.mission.MissionError`."""
 
-    name: str = "mission"
-    vehicles: list[VehicleSpec] | VehicleGrid
-    formation: FormationSpec = FormationSpec()
-    gains: Gains = Gains()
-    safety: SafetySettings = SafetySettings()
-    arena: ArenaSpec = ArenaSpec()
-    obstacles: list[ObstacleSpec] = Field(default_factory=list)
-    goals: GoalsSpec
-    control: ControlSpec = ControlSpec()
-    timeouts: TimeoutsSpec = TimeoutsSpec()  # before estimator: its track timeout defaults to it
+    name: str = Field(default="mission", description="The mission's name; the bus prefix is "
+                                                     "swarm/<name>.")
+    vehicles: list[VehicleSpec] | VehicleGrid = Field(
+        description="The vehicles: a list of entries, one per vehicle, or a grid (a mapping "
+                    "with count) of identical vehicles.")
+    formation: FormationSpec = Field(default=FormationSpec(),
+                                     description="The formation flown.")
+    gains: Gains = Field(default=Gains(), description="The controller's gains (the paper's "
+                                                      "Table 1 by default).")
+    safety: SafetySettings = Field(default=SafetySettings(),
+                                   description="The distances every run keeps, and the safety "
+                                               "filter that keeps them (docs/safety.md).")
+    arena: ArenaSpec = Field(default=ArenaSpec(), description="The room.")
+    obstacles: list[ObstacleSpec] = Field(
+        default_factory=list, description="Spheres, boxes and vertical cylinders the swarm "
+                                          "flies around (each with type: sphere, box or "
+                                          "cylinder).")
+    goals: GoalsSpec = Field(description="The goals the formation's barycenter flies to.")
+    control: ControlSpec = Field(default=ControlSpec(), description="The control loop.")
+    # Before estimator: its track timeout defaults to it.
+    timeouts: TimeoutsSpec = Field(default=TimeoutsSpec(),
+                                   description="How long each phase may take.")
     # Validated from {} when the file has no such section, so the track timeout default applies.
-    estimator: EstimatorSettings = Field(default_factory=dict, validate_default=True)
+    estimator: EstimatorSettings = Field(
+        default_factory=dict, validate_default=True,
+        description="The per-vehicle Kalman filter (docs/estimator.md); its timeout_s defaults "
+                    "to timeouts.vehicle_lost_s.")
     # The section's name in the file; it also holds the link's rate and seed.
-    telemetry_faults: TelemetryLink = TelemetryLink()
+    telemetry_faults: TelemetryLink = Field(
+        default=TelemetryLink(),
+        description="Simulation only: how telemetry reaches the planner (rate, seed of the "
+                    "fault draws, and noise, dropouts, latency, outliers, duplicates). The "
+                    "section is flat: rate_hz, seed and the fault fields side by side.")
 
     @field_validator("estimator", mode="before")
     @classmethod

@@ -66,7 +66,15 @@ class MissionStatus:
     formation_error_m: float | None = None
     min_separation_m: float | None = None  # now
     lowest_separation_m: float | None = None  # over the run so far
+    # Nearest obstacle surface / room face (walls and ceiling) over the vehicles, now and over
+    # the run so far, m; None with no obstacle (or before the first control step).
+    obstacle_distance_m: float | None = None
+    lowest_obstacle_distance_m: float | None = None
+    wall_distance_m: float | None = None
+    lowest_wall_distance_m: float | None = None
     allocation: dict[str, int] = field(default_factory=dict)  # vehicle id -> slot
+    # vehicle id -> the slot's position it steers towards now, m world ENU
+    slots: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     message: str = ""
     # Who sent the goal flown now: "" for a goal of the mission file, else the live goal's
     # sender ("live" when it gave none); goal_index then counts the mission goals passed.
@@ -75,10 +83,41 @@ class MissionStatus:
 
 @dataclass(frozen=True)
 class VehicleOutcome:
-    """One vehicle at the end of a live run (None: never heard)."""
+    """One vehicle at the end of a live run, as last heard (``armed``/``landed`` None: never
+    heard). ``lost``: it was not heard at the end (silent for the link's timeout); ``silent_s``
+    how long before the end it was last heard, s (None: never heard)."""
 
     armed: bool | None
     landed: str | None  # links.base.LandedState value
+    lost: bool = False
+    silent_s: float | None = None
+
+    @property
+    def down(self) -> bool:
+        """Last heard disarmed and not in the air (some autopilots never say they landed)."""
+        return self.armed is False and self.landed in ("on_ground", "unknown")
+
+    def describe(self) -> str:
+        """How it ended, for the operator: ``never heard``, ``landed and disarmed``, ``lost
+        in the air, armed, last heard 12.3 s before the end``..."""
+        if self.armed is None:
+            return "never heard"
+        where = {"on_ground": "on the ground", "in_air": "in the air",
+                 "taking_off": "taking off", "landing": "landing"}.get(self.landed or "",
+                                                                      "landed state unknown")
+        heard = ("" if self.silent_s is None
+                 else f", last heard {self.silent_s:.1f} s before the end")
+        if self.down:
+            return "landed and disarmed" + (f", then silent{heard}" if self.lost else "")
+        text = f"{where}, {'armed' if self.armed else 'disarmed'}"
+        return f"lost {text}{heard}" if self.lost else text
+
+    def as_dict(self) -> dict[str, object]:
+        out: dict[str, object] = {"armed": self.armed, "landed": self.landed}
+        if self.lost:
+            out["lost"] = True
+            out["silent_s"] = self.silent_s
+        return out
 
 
 @dataclass(frozen=True)
@@ -183,11 +222,12 @@ class MissionSummary:
 
     ``goals_total`` and ``goals_reached`` count the mission file's goals only;
     ``mission_goals_skipped`` those that live goals replaced before they were reached (never
-    flown). ``completed`` is true only when every mission goal was reached: a run whose live
-    goals replaced some is not completed, whatever it reached. ``outcome`` says how the run
-    ended in one phrase (:data:`OUTCOMES`); ``live_goals`` lists every live goal received,
-    accepted or refused (:class:`LiveGoal`); ``interrupted`` is true when Ctrl-C (or SIGTERM)
-    stopped the run, after everyone was told to land.
+    flown). ``completed`` is true only when every mission goal was reached and (live runs)
+    every vehicle ended landed and disarmed: a run whose live goals replaced some is not
+    completed, whatever it reached, nor one that lost a vehicle in the air. ``outcome`` says
+    how the run ended in one phrase (:data:`OUTCOMES`); ``live_goals`` lists every live goal
+    received, accepted or refused (:class:`LiveGoal`); ``interrupted`` is true when Ctrl-C (or
+    SIGTERM) stopped the run, after everyone was told to land.
 
     ``safe`` is the safety verdict: no separation, obstacle or wall margin of the mission's
     ``safety`` section was broken (``first_violation`` says when and by whom, if one was).
@@ -234,7 +274,7 @@ class MissionSummary:
             elif f.name == "first_violation":
                 value = None if value is None else value.as_dict()
             elif f.name == "vehicles_final":
-                value = {vid: {"armed": o.armed, "landed": o.landed} for vid, o in value.items()}
+                value = {vid: o.as_dict() for vid, o in value.items()}
             out[f.name] = value
         return out
 
@@ -245,7 +285,11 @@ OUTCOMES = {
     "live goals": "live goals replaced some of the mission's goals; the last goal flown was "
                   "reached",
     "landed before the last goal": "an operator asked everyone to land",
-    "failed": "the mission was aborted (failure says why)",
+    "not all landed": "the goals were flown, but a vehicle did not end landed and disarmed (lost "
+                      "in the air, still armed: vehicles_final says which and how)",
+    "refused": "nothing took off: vehicles not heard in time, the preflight check refused the "
+               "start positions, or a vehicle refused to arm (failure says why)",
+    "failed": "the mission was aborted after take-off (failure says why)",
     "interrupted": "Ctrl-C or SIGTERM: everyone was told to land",
 }
 

@@ -21,24 +21,61 @@ does about it (cflib itself is never modified):
   :func:`close_link_quickly` stops the ping thread first.
 
 None of these needed a replacement driver class.
+
+Two of cflib's log records are noise for our users (:func:`quiet_cflib_logs`): "Could not save
+cache, no writable directory", a warning per TOC and vehicle (14 for 7 Crazyflies) when no TOC
+cache folder is configured, which is our default (``toc_cache_dir=None``: no cache); and "Couldn't
+load link driver: ... Traceback ...", an error with a whole traceback when a link cannot open
+(no Crazyradio), and "Got link error callback [... Traceback ...]", which the link reports
+itself as one line (:class:`~links.crazyflie.link.ConnectFailed`, or a ``VEHICLE_LOST`` event).
 """
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 
 import cflib.crtp
 from cflib.crazyflie import Crazyflie
 
-__all__ = ["close_link_quickly", "driver_inbox", "ensure_drivers"]
+__all__ = ["close_link_quickly", "driver_inbox", "ensure_drivers", "quiet_cflib_logs"]
 
 _lock = threading.Lock()
 
+# cflib logger -> the start of the messages of it that the link reports itself or that mean
+# nothing for a run without a TOC cache (see the module docstring).
+_NOISE: dict[str, tuple[str, ...]] = {
+    "cflib.crazyflie.toccache": ("Could not save cache, no writable directory",),
+    # Both with a traceback; the link reports them as one line (connection failed or lost).
+    "cflib.crazyflie": ("Couldn't load link driver", "Got link error callback"),
+}
+
+
+class _DropNoise(logging.Filter):
+    """Drops the records of one cflib logger whose message starts with one of ``prefixes``."""
+
+    def __init__(self, prefixes: tuple[str, ...]) -> None:
+        super().__init__()
+        self.prefixes = prefixes
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(self.prefixes)
+
+
+def quiet_cflib_logs() -> None:
+    """Add the filters of :data:`_NOISE` to cflib's loggers, once per process (idempotent)."""
+    for name, prefix in _NOISE.items():
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _DropNoise) for f in logger.filters):
+            logger.addFilter(_DropNoise(prefix))
+
 
 def ensure_drivers() -> None:
-    """Initialise cflib's drivers (radio, USB, UDP, ...) unless something already did."""
+    """Initialise cflib's drivers (radio, USB, UDP, ...) unless something already did, and
+    quiet cflib's noise (:func:`quiet_cflib_logs`)."""
     with _lock:
+        quiet_cflib_logs()
         if not cflib.crtp.CLASSES:
             cflib.crtp.init_drivers()
 

@@ -43,10 +43,46 @@ from links.crazyflie.options import CrazyflieLinkOptions
 from links.crazyflie.telemetry import RateQuality, StampUnwrapper, state_block_variables
 from links.crazyflie.vehicle import CrazyflieVehicle
 
-__all__ = ["CrazyflieLink"]
+__all__ = ["ConnectFailed", "ConnectTimedOut", "CrazyflieLink"]
 
 log = logging.getLogger(__name__)
 MonotonicSeconds = Callable[[], float]  # (a links.clock.Clock's now; cflib threads call it)
+
+
+class ConnectFailed(CommandError, ConnectionError):
+    """The link could not connect (no Crazyradio, a URI cflib cannot open): a
+    :class:`CommandError` and a :class:`ConnectionError`, so that whoever opens links and
+    catches ``OSError`` answers with its one line. The message names the URI and what to do."""
+
+
+class ConnectTimedOut(CommandTimeout, ConnectionError):
+    """No full connection within ``connect_timeout_s`` (nobody answers at the URI)."""
+
+
+# What to do, by what the Crazyflie link's open failed with (cflib's own words).
+_NO_RADIO = "Cannot find a Crazyradio Dongle"
+_SIM_HINT = "or pass --sim to fly simulated Crazyflies instead"
+
+
+def _connect_advice(uri: str, detail: str) -> str:
+    """One line: what went wrong connecting to ``uri`` and what to do about it."""
+    if _NO_RADIO in detail:
+        return (f"no Crazyradio found for {uri}: plug one in (and check its USB permissions, "
+                f"udev rules), {_SIM_HINT}")
+    if "Cannot find radio with serial" in detail:
+        return (f"{uri}: {detail.rsplit(':', 1)[-1].strip()}: check the dongle's serial in the "
+                f"URI, {_SIM_HINT}")
+    if "Connection refused" in detail:
+        return (f"nothing listens at {uri} (connection refused): start the simulated Crazyflie "
+                f"there or check the address, {_SIM_HINT}")
+    return f"{uri}: {detail}; check the URI and that the Crazyflie is on, {_SIM_HINT}"
+
+
+def _timeout_advice(uri: str, timeout_s: float) -> str:
+    where = ("a simulator or Crazyflie listens at that address" if uri.lower().startswith("udp")
+             else "the Crazyflie is on and its channel, rate and address are the URI's")
+    return (f"no full connection to {uri} within {timeout_s:g} s: check that {where}, "
+            f"{_SIM_HINT}")
 
 
 class CrazyflieLink(Link):
@@ -107,7 +143,8 @@ class CrazyflieLink(Link):
         connected: asyncio.Future[str] = self._loop.create_future()
         cf.fully_connected.add_callback(lambda uri: self._resolve(connected, uri))
         cf.connection_failed.add_callback(
-            lambda uri, msg: self._fail(connected, CommandError(vid, "connect", _first_line(msg)))
+            lambda uri, msg: self._fail(connected, ConnectFailed(
+                vid, "connect", _connect_advice(self.uri, _first_line(msg))))
         )
         cf.connection_lost.add_callback(self._on_connection_lost)
         cf.packet_received.add_callback(self._on_packet)
@@ -123,9 +160,8 @@ class CrazyflieLink(Link):
             await self._start_log_block(cf)
         except asyncio.TimeoutError:
             await self._close_cflib()
-            raise CommandTimeout(
-                vid, "connect",
-                f"no full connection to {self.uri} within {self.options.connect_timeout_s} s",
+            raise ConnectTimedOut(
+                vid, "connect", _timeout_advice(self.uri, self.options.connect_timeout_s),
             ) from None
         except CommandError:
             await self._close_cflib()

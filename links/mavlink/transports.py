@@ -18,6 +18,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import contextlib
+import errno
 import logging
 import os
 import socket
@@ -28,6 +29,7 @@ from typing import Protocol
 from links.mavlink.options import Endpoint
 
 __all__ = [
+    "AddressInUse",
     "Receiver",
     "SerialTransport",
     "SerialUnavailable",
@@ -98,6 +100,14 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
         log.debug("udp error: %s", exc)
 
 
+class AddressInUse(OSError):
+    """A port the link must bind is taken; the message names it and what to do (no
+    ``[Errno 98]`` prefix: it is printed to the user as is)."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
 class _UdpBase(Transport):
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__()
@@ -112,8 +122,16 @@ class _UdpBase(Transport):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF)
             sock.bind(bind)
             sock.setblocking(False)
-        except OSError:
+        except OSError as exc:
             sock.close()
+            if exc.errno == errno.EADDRINUSE:
+                raise AddressInUse(
+                    exc.errno,
+                    f"UDP port {bind[0]}:{bind[1]} of the link {self.endpoint.scheme}://"
+                    f"{self.endpoint.host}:{self.endpoint.port} is already in use (another gcs "
+                    "start, gcs link or simulator there?): stop that process or give the "
+                    "vehicle another port in the mission",
+                ) from None
             raise
         loop = asyncio.get_running_loop()
         self._transport, _ = await loop.create_datagram_endpoint(

@@ -25,6 +25,7 @@ from links.mavlink.signing import load_key_file
 from sim.trace import TruthTrace
 
 from .coordinates import GeoOrigin
+from .portgroups import PortGroup, SwarmSet
 from .swarm import SimSwarm
 from .tcpswarm import SITL_BASE_PORT, ArduPilotSwarm
 
@@ -45,6 +46,7 @@ class SimOptions:
     local_port: int = 14580
     shared_port: bool = False
     telemetry_hz: float = 50.0
+    physics_hz: float = 200.0  # the vehicle model's integration rate (PX4: ticks at this rate)
     params: tuple[tuple[str, float], ...] = ()
     trace: str | None = None  # CSV of the true positions (sim/trace.py)
     # Key files: none (no signing until SETUP_SIGNING), one for every vehicle, or one each.
@@ -57,16 +59,25 @@ class SimOptions:
     # World ENU of each vehicle's local origin (a mission's vehicles[k].origin); None: starts.
     origins: tuple[tuple[float, float, float], ...] | None = None
     tcp_ports: tuple[int, ...] | None = None  # ArduPilot: each vehicle's port (a mission's)
+    # Each vehicle's system id (a mission's); None: first_system_id + i.
+    system_ids: tuple[int, ...] | None = None
+    # PX4: the vehicles behind each udpin:// link port of a mission (one socket per group);
+    # None: the gcs_port + i layout.
+    port_groups: tuple[PortGroup, ...] | None = None
 
     @classmethod
     def from_namespace(cls, ns: argparse.Namespace) -> SimOptions:
         positions = tuple(tuple(p) for p in ns.position) if ns.position else None
+        if not isinstance(ns.vehicles, int):  # a slice (uav1..uav250) names a mission's ids
+            raise ValueError(f"--vehicles {ns.vehicles}: a slice of ids needs --mission "
+                             "(without it, --vehicles is a count 1..250)")
         vehicles = len(positions) if positions else ns.vehicles
         return cls(
             vehicles=vehicles, positions=positions, spacing=ns.spacing,
             first_system_id=ns.first_system_id, gcs_host=ns.gcs_host, gcs_port=ns.gcs_port,
             local_host=ns.bind, local_port=ns.local_port, shared_port=ns.shared_port,
             telemetry_hz=ns.telemetry_hz, params=tuple(ns.param or ()),
+            physics_hz=getattr(ns, "physics_hz", 200.0),
             trace=getattr(ns, "trace", None),
             signing_keys=(ns.signing_key,) if getattr(ns, "signing_key", None) else (),
             autopilot=getattr(ns, "autopilot", None) or "px4",
@@ -119,6 +130,21 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
 
 
+def _count_or_slice(text: str) -> int | str:
+    """``--vehicles``: a count 1..250, or (with ``--mission``) a slice of the mission's ids."""
+    return _positive_int(text) if text.strip().isdigit() else text
+
+
+def _physics_hz(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 20.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"expected 20..1000 Hz, got {text!r}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if not 1 <= value <= 250:
@@ -128,13 +154,16 @@ def _positive_int(text: str) -> int:
 
 def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``gcs sim`` options to ``parser`` (a subparser or a fresh one)."""
-    parser.add_argument("--vehicles", "-n", type=_positive_int, default=1,
-                        help="number of vehicles (ignored when --position is given)")
+    parser.add_argument("--vehicles", "-n", type=_count_or_slice, default=1, metavar="N|SLICE",
+                        help="number of vehicles, 1..250 (ignored when --position is given); "
+                             "with --mission, a shard of its vehicles instead: ids and ranges, "
+                             "e.g. uav1..uav250 or uav1..uav10,uav20")
     parser.add_argument("--position", action="append", type=_position, metavar="X,Y,Z",
                         help="start position of one vehicle, m world ENU (repeat per vehicle)")
     parser.add_argument("--spacing", type=float, default=1.0,
                         help="grid spacing of default start positions, m")
-    parser.add_argument("--first-system-id", type=_positive_int, default=1)
+    parser.add_argument("--first-system-id", type=_positive_int, default=1,
+                        help="MAVLink system id of vehicle 0 (vehicle i: +i; default 1)")
     parser.add_argument("--gcs-host", default="127.0.0.1", help="where telemetry goes first")
     parser.add_argument("--gcs-port", type=int, default=14540,
                         help="GCS UDP port of vehicle 0 (vehicle i: +i; 0: wait to be contacted)")
@@ -145,6 +174,10 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
                         help="all vehicles on one local port and one GCS port")
     parser.add_argument("--telemetry-hz", type=float, default=50.0,
                         help="LOCAL_POSITION_NED and ATTITUDE rate, Hz")
+    parser.add_argument("--physics-hz", type=_physics_hz, default=200.0, metavar="HZ",
+                        help="rate of the vehicle model's integration steps, Hz (PX4-like "
+                             "vehicles; default 200; 50 saves about 15 %% of a large swarm's "
+                             "CPU)")
     parser.add_argument("--trace", metavar="FILE.csv",
                         help="write the vehicles' true positions (ENU, m) at 50 Hz to FILE")
     parser.add_argument("--signing-key", metavar="FILE",
@@ -167,9 +200,16 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     return parser
 
 
-def _build_swarm(opts: SimOptions) -> SimSwarm | ArduPilotSwarm:
+def system_ids(opts: SimOptions) -> list[int]:
+    """Each vehicle's MAVLink system id."""
+    if opts.system_ids is not None:
+        return list(opts.system_ids)
+    return [opts.first_system_id + k for k in range(opts.start_positions().shape[0])]
+
+
+def _build_swarm(opts: SimOptions) -> SimSwarm | ArduPilotSwarm | SwarmSet:
     positions = opts.start_positions()
-    ids = [opts.first_system_id + k for k in range(positions.shape[0])]
+    ids = system_ids(opts)
     frame: dict[str, Any] = {"origin_noise_m": opts.origin_noise_m}
     if opts.datum is not None:
         frame["origin"] = GeoOrigin(*opts.datum)
@@ -184,10 +224,18 @@ def _build_swarm(opts: SimOptions) -> SimSwarm | ArduPilotSwarm:
                               ports=opts.tcp_ports, params=dict(opts.params), **frame)
     # KeyFileError is a ValueError: one line, as for any bad option.
     keys = [load_key_file(k) if k else None for k in opts.signing_keys] or None
+    if keys is not None and len(keys) == 1:
+        keys = keys * len(ids)
+    if opts.port_groups is not None:
+        return SwarmSet(positions, ids, opts.port_groups, local_host=opts.local_host,
+                        local_base_port=opts.local_port, telemetry_hz=opts.telemetry_hz,
+                        physics_hz=opts.physics_hz,
+                        params=dict(opts.params), signing_keys=keys, **frame)
     return SimSwarm(
         positions, ids, gcs_host=opts.gcs_host, gcs_base_port=opts.gcs_port,
         local_host=opts.local_host, local_base_port=opts.local_port,
         shared_port=opts.shared_port, telemetry_hz=opts.telemetry_hz, params=dict(opts.params),
+        physics_hz=opts.physics_hz,
         signing_keys=keys, **frame,
     )
 
@@ -218,7 +266,7 @@ async def run_sim(
     try:
         await swarm.start()
         if opts.trace:
-            ids = [opts.first_system_id + k for k in range(len(swarm.true_positions()))]
+            ids = system_ids(opts)
             trace = TruthTrace(Path(opts.trace), ids, swarm.true_positions)
             trace.start()
         # This process is the simulator's: move what exists now (numpy, scipy, pymavlink) out of
@@ -232,7 +280,7 @@ async def run_sim(
         for ep, p in zip(swarm.endpoints(), positions, strict=True):
             where = f"{p[0]:6.2f} {p[1]:6.2f} {p[2]:5.2f}"
             print(f"{ep.system_id:5d}  {ep.local_port:10d}  {where:21s}  {ep.uri}", file=out)
-        signing = swarm.signing if isinstance(swarm, SimSwarm) else []
+        signing = swarm.signing if isinstance(swarm, SimSwarm | SwarmSet) else []
         prints = sorted({sg.key.fingerprint for sg in signing if sg.key is not None})
         if prints:
             print(f"MAVLink signing on: key {', '.join(prints)}", file=out)

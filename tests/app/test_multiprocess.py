@@ -139,11 +139,13 @@ def test_planner_links_and_sim_in_separate_processes(tmp_path: Path) -> None:
                           if e.get("event") == "vehicle_lost"} >= {"e", "f"}, 30,
                  "vehicle_lost events for e and f")
         wait_for(lambda: procs["planner"].poll() is not None, 150, "the planner to finish")
-        # The live goal replaced the mission's only goal: everything flown was reached, but the
-        # mission as written was not completed, and the summary says so (exit status 1).
+        # The live goal replaced the mission's only goal and everything flown was reached, but
+        # e and f were last heard in the air, armed (their link process is dead): not completed,
+        # and the summary says who and how they ended (exit status 1: aborted).
         assert procs["planner"].returncode == 1, (tmp_path / "planner.log").read_text()[-3000:]
         s = json.loads(summary.read_text())
-        assert not s["completed"] and s["outcome"] == "live goals"
+        assert not s["completed"] and s["outcome"] == "not all landed"
+        assert {v for v, f in s["vehicles_final"].items() if f.get("lost")} == {"e", "f"}
         assert s["goals_reached"] == 0 and s["mission_goals_skipped"] == 1
         (live,) = s["live_goals"]
         assert live["accepted"] and live["reached"] and live["sender"]

@@ -159,7 +159,7 @@ def test_live_goals_are_checked_acknowledged_and_ctrl_c_writes_the_summary(tmp_p
         assert stderr == (
             f"gcs: goal [2, 3, 1] not sent: no planner answers on "
             f"swarm/nobody/goal after 5 s (is gcs start running for this mission?"
-            f" --mission or --prefix choose the key) (via {endpoint})\n"
+            f" --mission or --prefix choose the key) (tried {endpoint})\n"
         )
 
         # Once the live goal is reached (the mission's goals again, one of them passed), Ctrl-C.

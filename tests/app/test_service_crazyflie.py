@@ -60,7 +60,12 @@ def test_crazyflie_that_stops_answering_leaves_and_the_rest_reform() -> None:
         on_status=on_status, on_simhost=lambda h: box.setdefault("host", h))), 200)).as_dict()
     assert box["silenced"] == "v2"
     assert s["vehicles_lost"] == ["v2"]
-    assert s["completed"], s
+    # The others reformed and reached every goal; v2, silent in the air, keeps the run from
+    # counting as completed (it never said it landed).
+    assert s["goals_reached"] == s["goals_total"], s
+    assert not s["completed"] and s["outcome"] == "not all landed", s
+    assert s["vehicles_final"]["v2"]["lost"] is True
+    assert all(s["vehicles_final"][v]["armed"] is False for v in ("v1", "v3", "v4"))
     assert s["min_separation_m"] >= 0.2
 
 

@@ -355,3 +355,34 @@ def test_session_options(tmp_path):
             )
         )
     assert isinstance(zenoh.Config(), zenoh.Config)
+
+
+def test_tools_find_the_planners_on_the_bus():
+    """A tool given no mission finds every planner's prefix (``P/mission/query``), over a real
+    zenoh connection; none answering is an empty list, not an error."""
+    from pathlib import Path
+
+    from gcs.bus.clients import discover_prefixes
+    from gcs.bus.mission_info import MissionInfo, MissionInfoService
+    from gcs.mission import load_mission
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "short.yaml")
+    info = MissionInfo.from_mission(mission)
+
+    async def main():
+        planner_s, ep = listening_session()
+        client = SessionOptions(connect=(ep,), mode="client")
+        services = [MissionInfoService(planner_s, KeySpace(p), info)
+                    for p in ("swarm/short", "lab/room2/short")]
+        try:
+            assert await discover_prefixes(client, timeout_s=1.0) == []
+            for s in services:
+                await s.start()
+            found = await discover_prefixes(client, timeout_s=3.0)
+            assert found == ["lab/room2/short", "swarm/short"]
+        finally:
+            for s in services:
+                await s.close()
+            planner_s.close()
+
+    run(main())

@@ -280,7 +280,12 @@ STATUS_WIRE_NAMES = {
     "formation_error_m": "formation_error_m",
     "min_separation_m": "min_separation_m",
     "lowest_separation_m": "lowest_separation_m",
+    "obstacle_distance_m": "obstacle_distance_m",
+    "lowest_obstacle_distance_m": "lowest_obstacle_distance_m",
+    "wall_distance_m": "wall_distance_m",
+    "lowest_wall_distance_m": "lowest_wall_distance_m",
     "allocation": "allocation",
+    "slots": "slots",
     "message": "detail",
     "goal_source": "goal_source",
 }
@@ -288,11 +293,14 @@ STATUS_WIRE_NAMES = {
 
 def test_swarm_status_carries_every_mission_status_field():
     assert {f.name for f in dataclasses.fields(MissionStatus)} == set(STATUS_WIRE_NAMES)
-    wire = set(SwarmStatus.model_fields) - {"v", "type", "sent_s"}
+    # ``shards`` is the bus fleet's own view (BusFleet.shard_status), not the mission's.
+    wire = set(SwarmStatus.model_fields) - {"v", "type", "sent_s", "shards"}
     assert wire == set(STATUS_WIRE_NAMES.values())
 
 
 metres = st.none() | st.floats(0, 1e6, allow_nan=False)
+# Distances to a surface are negative past it (a vehicle inside an obstacle, beyond a wall).
+signed_metres = st.none() | st.floats(-1e6, 1e6, allow_nan=False)
 statuses = st.builds(
     MissionStatus,
     mission=ids,
@@ -306,7 +314,12 @@ statuses = st.builds(
     formation_error_m=metres,
     min_separation_m=metres,
     lowest_separation_m=metres,
+    obstacle_distance_m=signed_metres,
+    lowest_obstacle_distance_m=signed_metres,
+    wall_distance_m=signed_metres,
+    lowest_wall_distance_m=signed_metres,
     allocation=st.dictionaries(ids, st.integers(0, 1000), max_size=5),
+    slots=st.dictionaries(ids, positions, max_size=5),
     message=texts,
     goal_source=st.text(max_size=64),
 )
@@ -378,3 +391,22 @@ def test_mission_events_map_to_the_operators_events():
     for event, kind in expected.items():
         assert EventKind.of_mission(event) is kind, event
         assert (kind is EventKind.FAILSAFE) == event.is_failsafe
+
+
+def test_a_large_swarm_status_with_a_vehicle_past_a_wall_goes_on_the_wire():
+    """The swarm-wide status of 2000 vehicles (slots, allocation, lists) is over the 64 KiB of
+    a per-vehicle message but within its own limit; distances past a surface are negative."""
+    ids = tuple(f"uav{k}" for k in range(1, 2001))
+    status = MissionStatus(
+        mission="swarm2000", phase=Phase.GOALS, connected=ids, active=ids,
+        allocation={v: k for k, v in enumerate(ids)},
+        slots={v: (12.345 + k, 23.456, 1.0) for k, v in enumerate(ids)},
+        wall_distance_m=-0.02, lowest_wall_distance_m=-0.05, obstacle_distance_m=-0.01,
+    )
+    raw = encode(SwarmStatus.from_status(status, sent_s=1.7e9))
+    assert MAX_PAYLOAD_BYTES < len(raw) < SwarmStatus.MAX_BYTES
+    back = decode(raw, SwarmStatus).to_status()
+    assert back.lowest_wall_distance_m == -0.05 and len(back.slots) == 2000
+    with pytest.raises(PayloadError) as e:  # the per-vehicle limit still holds for the rest
+        decode(raw.replace(b'"swarm_status"', b'"vehicle_state"'), VehicleState)
+    assert e.value.kind is PayloadErrorKind.TOO_LARGE

@@ -136,12 +136,14 @@ def _port_free(port: int) -> bool:
 
 
 def test_gcs_status_reaches_gcs_start_with_no_flags() -> None:
-    """The real default port (skipped when something else holds it, e.g. a concurrent run)."""
+    """`gcs status` with no flag at all finds a plain `gcs start` of any mission (here
+    "short", not "default") on the real default port (skipped when something else holds it,
+    e.g. a concurrent run)."""
     if not _port_free(7447):
         pytest.skip("port 7447 is taken on this host")
     gcs = [sys.executable, "-m", "gcs.cli.main"]
     planner = subprocess.Popen(
-        [*gcs, "start", "--mission", str(SHORT), "--planner-only", "-q"],
+        [*gcs, "start", "--mission", str(SHORT), "--planner-only", "--no-web", "-q"],
         cwd=ROOT,
         stderr=subprocess.PIPE,
         text=True,
@@ -150,7 +152,7 @@ def test_gcs_status_reaches_gcs_start_with_no_flags() -> None:
         status = None
         for _ in range(20):  # the planner needs a moment to start listening
             p = subprocess.run(
-                [*gcs, "status", "--mission", str(SHORT)],
+                [*gcs, "status"],
                 cwd=ROOT,
                 capture_output=True,
                 text=True,
@@ -165,6 +167,46 @@ def test_gcs_status_reaches_gcs_start_with_no_flags() -> None:
             pytest.skip("port 7447 was taken meanwhile")
         assert status is not None, p.stderr
         assert status["mission"] == "short" and status["phase"] == "connect"
+    finally:
+        planner.send_signal(signal.SIGINT)
+        try:
+            planner.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            planner.kill()
+            planner.wait()
+
+
+def test_gcs_watch_sees_gcs_start_with_no_flags() -> None:
+    """The watch counterpart of the test above: `gcs watch` with no bus flag shows a plain
+    `gcs start`'s status (skipped when port 7447 is taken, e.g. by a concurrent run)."""
+    if not _port_free(7447):
+        pytest.skip("port 7447 is taken on this host")
+    gcs = [sys.executable, "-m", "gcs.cli.main"]
+    planner = subprocess.Popen(
+        [*gcs, "start", "--mission", str(SHORT), "--planner-only", "--no-web", "-q"],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        seen = None
+        for _ in range(10):  # the planner needs a moment to start listening
+            p = subprocess.run(
+                [*gcs, "watch", "--duration", "2", "--plain"],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            if "status mission=short" in p.stdout:
+                seen = p.stdout
+                break
+            if planner.poll() is not None:
+                break
+        if planner.poll() is not None and "already in use" in (planner.stderr.read() or ""):
+            pytest.skip("port 7447 was taken meanwhile")
+        assert seen is not None, (p.returncode, p.stdout[-2000:], p.stderr[-2000:])
+        assert p.returncode == 0 and "status mission=short phase=connect" in seen
     finally:
         planner.send_signal(signal.SIGINT)
         try:

@@ -14,15 +14,16 @@ from gcs.cli.main import main
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "missions" / "short.yaml"
 
-# `gcs formation -n 7`: the default arrow, heading 90 deg, closest pair 0.6 m.
+# `gcs formation -n 7`: the default arrow, heading 90 deg, closest pair 0.6 m, under its header.
 ARROW_7 = """\
-  0    0.000    0.514    0.000
-  1   -0.520    0.214    0.000
-  2    0.520    0.214    0.000
-  3   -1.039   -0.086    0.000
-  4    1.039   -0.086    0.000
-  5   -0.000   -0.086    0.000
-  6   -0.000   -0.686    0.000
+# slot      x_m      y_m      z_m   (world ENU axes, origin at the formation's centre)
+     0    0.000    0.514    0.000
+     1   -0.520    0.214    0.000
+     2    0.520    0.214    0.000
+     3   -1.039   -0.086    0.000
+     4    1.039   -0.086    0.000
+     5    0.000   -0.086    0.000
+     6    0.000   -0.686    0.000
 """
 
 

@@ -18,8 +18,8 @@ def test_live_status_shows_a_mission_status(capsys: pytest.CaptureFixture[str]) 
         live.event(MissionEvent.VEHICLE_LOST, "c", "silent for 1.0 s")
     err = capsys.readouterr().err
     for text in ("gcs start: m", "goals", "2/3 (1.0, 2.0, 1.5)", "3/3 connected, 2 in formation",
-                 "lost: c", "0.123 m", "0.457 m now, 0.301 m lowest", "flying goal 2",
-                 "vehicle_lost: c: silent for 1.0 s"):
+                 "lost: c", "0.123 m", "0.457 m now, 0.301 m lowest (limit 0.2 m)",
+                 "flying goal 2", "vehicle_lost: c: silent for 1.0 s"):
         assert text in err, f"{text!r} not in the display"
     assert "Phase." not in err and "MissionEvent." not in err
 
@@ -28,8 +28,9 @@ def test_live_status_before_any_figure(capsys: pytest.CaptureFixture[str]) -> No
     with LiveStatus(True, "m", 2, min_period_s=0.0) as live:
         live.status(MissionStatus(phase=Phase.CONNECT, goals_total=2))
     err = capsys.readouterr().err
-    assert "connect" in err and "0/2 connected" in err
-    assert "formation error" in err and "min separation" in err
+    assert "connect" in err and "0/2 connected" in err and "in formation" not in err
+    assert "formation error -" in err and "separation - (limit 0.2 m)" in err
+    assert "None" not in err
 
 
 def test_events_print_when_the_table_is_off(capsys: pytest.CaptureFixture[str]) -> None:

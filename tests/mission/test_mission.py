@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -55,7 +56,7 @@ EXPECTED = {
     "30_faults_not_number.yaml": ["telemetry_faults.latency_s", "expected a number", "'fast'"],
     "31_faults_bad_rate.yaml": ["telemetry_faults.rate_hz", "greater than 0", "got 0"],
     "32_grid_unknown_link_scheme.yaml": ["vehicles.link", "unknown link scheme upd://"],
-    # Missions that invite contact (gcs/mission/feasibility.py, docs/mission.md).
+    # Missions that invite contact (gcs/mission/feasibility.py, docs/missions.md).
     "33_sphere_center_nan.yaml": ["obstacles.0.center.0", "expected a finite number", "nan"],
     "34_v_max_inf.yaml": ["gains.v_max", "expected a finite number", "inf"],
     "35_arena_size_inf.yaml": ["arena.size.0", "expected a finite number", "inf"],
@@ -85,6 +86,17 @@ EXPECTED = {
                                            "lower formation.spacing or enlarge the arena"],
     "49_altitude_under_ceiling.yaml": ["formation.altitude", "0.05 m under the ceiling",
                                        "at most 1.9 m"],
+    # Link URIs and system ids, checked at load by every command (gcs/mission/uris.py).
+    "50_missing_system_id.yaml": ["vehicles.0: system_id", "MAVLink vehicle",
+                                  "add system_id: N"],
+    "51_link_port_not_number.yaml": ["vehicles.0.link", "expected udpin://HOST:PORT",
+                                     "'udpin://0.0.0.0:1454O'"],
+    "52_link_no_port.yaml": ["vehicles.0.link", "expected tcp://HOST:PORT"],
+    "53_link_unknown_option.yaml": ["vehicles.0.link", "unknown link option(s) signin",
+                                    "known: ?signing="],
+    "54_radio_bad_rate.yaml": ["vehicles.0.link", "radio://DONGLE/CHANNEL/RATE/ADDRESS",
+                               "RATE: 250K, 1M, 2M, not '3M'"],
+    "55_grid_udp_no_port.yaml": ["vehicles.link", "expected udp://HOST:PORT"],
 }
 
 
@@ -244,7 +256,7 @@ def test_shipped_missions_load_in_every_goal_order(path: Path) -> None:
         spec["goals"] = {**spec["goals"], "order": "random", "seed": seed}
         m = parse_mission(spec, path.name)
         orders.add(tuple(m.goals.order_indices()))
-    assert len(orders) == 2 if len(spec["goals"]["points"]) == 2 else len(orders) == 6
+    assert len(orders) == math.factorial(len(spec["goals"]["points"]))  # 12 seeds: 3! <= 6
 
 
 def test_limits_are_inclusive_despite_float_rounding() -> None:
@@ -270,7 +282,8 @@ def test_starts_compare_horizontally_and_only_known_starts() -> None:
     # A real vehicle without a start is wherever it is: the obstacle over the default grid's
     # first position does not concern it, but does a simulated vehicle started there.
     box = [{"type": "box", "min": [0.3, 0.3, 0.5], "max": [0.7, 0.7, 0.8]}]
-    real = {"vehicles": [{"id": "a", "link": "udpin://0.0.0.0:14540"}], "obstacles": box,
+    real = {"vehicles": [{"id": "a", "link": "udpin://0.0.0.0:14540", "system_id": 1}],
+            "obstacles": box,
             "goals": {"points": [[4, 3, 1]]}}
     parse_mission(real)
     msg = _refusal({**real, "vehicles": [{"id": "a"}]})

@@ -166,7 +166,9 @@ def test_gcs_impair_runs_as_a_process_and_stops_cleanly() -> None:
             cwd=ROOT,
             timeout=30,
         )
-    assert proc.returncode == 2 and proc.stderr.startswith("gcs: cannot open"), proc.stderr
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith(f"gcs: UDP port 127.0.0.1:{busy} (gcs impair --listen) is "
+                                  "already in use"), proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
 

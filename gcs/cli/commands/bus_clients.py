@@ -7,6 +7,7 @@ import argparse
 import asyncio
 import getpass
 import socket
+import sys
 from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
@@ -16,6 +17,7 @@ from gcs.bus.clients import (
     GoalUnanswered,
     NoListener,
     StatusUnavailable,
+    discover_prefixes,
     query_status,
     request_land,
     submit_goal,
@@ -27,7 +29,7 @@ from gcs.cli.commands.live import key_space, session_options, until_signal
 from gcs.cli.commands.missions import load_mission_file
 from gcs.cli.common import ExitCode, UserError
 
-__all__ = ["goal", "land", "status", "watch"]
+__all__ = ["client_keys", "default_sender", "goal", "land", "status", "watch"]
 
 T = TypeVar("T")
 
@@ -35,25 +37,58 @@ T = TypeVar("T")
 _CLIENT_WAIT_S = 5.0
 
 
-def _client_keys(args: argparse.Namespace) -> KeySpace:
+# How long (s) a tool given no --mission, --mission-name or --prefix looks for planners.
+_DISCOVER_S = 2.0
+
+
+def client_keys(args: argparse.Namespace, *, watching: bool = False) -> KeySpace:
+    """The key space a tool talks to: ``--prefix``, ``--mission``'s or ``--mission-name``'s;
+    with none of them, the one planner the bus reaches (:func:`discover_prefixes`), so that
+    ``gcs watch`` next to a plain ``gcs start`` of any mission just works; ``swarm/default``
+    if none answers (the tool's own wait then says nobody answered). Several planners: a
+    UserError listing them. ``watching``: a tool that goes on listening says on stderr when it
+    found no planner."""
     if args.mission:
         return key_space(args, load_mission_file(args.mission).name)
-    return key_space(args)
+    if args.prefix or args.mission_name:
+        return key_space(args)
+    options = session_options(args, _DISCOVER_S)
+    found = _run_client(lambda: discover_prefixes(options, timeout_s=_DISCOVER_S), options)
+    if not found:
+        keys = KeySpace.for_mission("default")
+        if watching:
+            print(f"gcs: no planner answered on {_where(options)} within {_DISCOVER_S:g} s; "
+                  f"watching {keys.prefix} (another mission: --mission M or --prefix P; "
+                  "elsewhere: --connect tcp/HOST:7447)", file=sys.stderr, flush=True)
+        return keys
+    if len(found) > 1:
+        raise UserError(f"{len(found)} missions on {_where(options)}: {', '.join(found)}; "
+                        "choose one with --mission M, --mission-name NAME or --prefix P")
+    return KeySpace(found[0])
 
 
-def _run_client(coro_fn: Callable[[], Awaitable[T]]) -> T | None:
-    """Run one client until done; ``None`` if Ctrl-C or SIGTERM stopped it first."""
+def _run_client(coro_fn: Callable[[], Awaitable[T]],
+                options: SessionOptions | None = None) -> T | None:
+    """Run one client until done; ``None`` if Ctrl-C or SIGTERM stopped it first. Nobody
+    answering is a UserError naming ``options``' endpoint and what to pass."""
     try:
         return asyncio.run(until_signal(coro_fn))
     except asyncio.CancelledError:
         return None
-    except (NoListener, StatusUnavailable, GoalUnanswered, BusConfigError) as exc:
+    except (NoListener, StatusUnavailable) as exc:
+        if options is None:
+            raise UserError(str(exc)) from None
+        hint = "" if "is gcs start running" in str(exc) else (
+            "; is gcs start running? Elsewhere: --connect tcp/HOST:7447; another mission: "
+            "--mission M")
+        raise UserError(f"{exc} (tried {_where(options)}{hint})") from None
+    except (GoalUnanswered, BusConfigError) as exc:
         raise UserError(str(exc)) from None
 
 
 def watch(args: argparse.Namespace) -> int:
     """Show every vehicle and the swarm from the bus until ``--duration`` s or Ctrl-C."""
-    keys = _client_keys(args)
+    keys = client_keys(args, watching=True)
     _run_client(lambda: watch_bus(session_options(args, _CLIENT_WAIT_S), keys,
                                   duration_s=args.duration,
                                   plain=True if args.plain else None))
@@ -80,7 +115,7 @@ def goal(args: argparse.Namespace) -> int:
     """Ask the planner to fly the live goal (x, y, z m, world ENU) and print its answer:
     :attr:`ExitCode.OK` if accepted; refused (with the reason), no planner, or a position the
     schema refuses is a UserError."""
-    keys = _client_keys(args)
+    keys = client_keys(args)
     sender = (args.sender if args.sender is not None else default_sender()).strip()
     if not sender or len(sender) > 64:
         raise UserError("--sender: expected 1-64 characters")
@@ -88,7 +123,8 @@ def goal(args: argparse.Namespace) -> int:
     point = f"[{args.x:g}, {args.y:g}, {args.z:g}]"
     try:
         answer = _run_client(lambda: submit_goal(options, keys, args.x, args.y, args.z,
-                                                 sender=sender, timeout_s=_CLIENT_WAIT_S))
+                                                 sender=sender, timeout_s=_CLIENT_WAIT_S),
+                             options)
     except pydantic.ValidationError:
         raise UserError(f"goal {point} is not a valid position (three finite numbers, "
                         "m)") from None
@@ -106,8 +142,9 @@ def goal(args: argparse.Namespace) -> int:
 
 def land(args: argparse.Namespace) -> int:
     """Ask the planner to land every vehicle."""
-    keys = _client_keys(args)
-    if _run_client(lambda: request_land(session_options(args, _CLIENT_WAIT_S), keys)) is None:
+    keys = client_keys(args)
+    options = session_options(args, _CLIENT_WAIT_S)
+    if _run_client(lambda: request_land(options, keys), options) is None:
         return ExitCode.INTERRUPTED
     print(f"land request sent on {keys.land}")
     return ExitCode.OK
@@ -115,8 +152,9 @@ def land(args: argparse.Namespace) -> int:
 
 def status(args: argparse.Namespace) -> int:
     """Print the planner's current status as indented JSON."""
-    keys = _client_keys(args)
-    answer = _run_client(lambda: query_status(session_options(args, _CLIENT_WAIT_S), keys))
+    keys = client_keys(args)
+    options = session_options(args, _CLIENT_WAIT_S)
+    answer = _run_client(lambda: query_status(options, keys), options)
     if answer is None:
         return ExitCode.INTERRUPTED
     print(answer.model_dump_json(indent=2))

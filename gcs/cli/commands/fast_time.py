@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         print("gcs: interrupted; every vehicle was landed"
               + (f"; summary in {args.summary}" if args.summary else ""), file=sys.stderr)
         return ExitCode.INTERRUPTED
-    return mission_exit(s.completed, s.safe)
+    return mission_exit(s.completed, s.safe, s.outcome)
 
 
 def _vehicle_range(args: argparse.Namespace) -> tuple[int, int]:

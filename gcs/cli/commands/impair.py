@@ -8,6 +8,7 @@ import asyncio
 import math
 
 from gcs.cli.common import UserError
+from gcs.cli.ports import in_use_error, is_in_use, taken
 from sim.impair import Impairment, ImpairProxy, parse_address, routes, run_proxy
 
 __all__ = ["add_arguments", "run"]
@@ -148,4 +149,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         return asyncio.run(run_proxy(proxy, duration_s=args.duration))
     except OSError as exc:
-        raise UserError(f"cannot open the proxy's UDP ports: {exc}") from None
+        if is_in_use(exc):
+            for host, port in args.listen:  # the listen ports are the ones asked for
+                ports = range(port, port + args.count)
+                if taken("udp", host, ports):
+                    error = in_use_error(exc, "udp", host, ports, "gcs impair --listen",
+                                         "--listen HOST:PORT")
+                    raise error or UserError(str(exc)) from None
+        raise UserError(f"cannot open the proxy's UDP ports: {exc.strerror or exc}; check "
+                        "the --listen and --forward addresses") from None

@@ -53,10 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``gcs keys`` subcommands, on its parser."""
     sub = p.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
     c = sub.add_parser("create", help="a new random key in FILE (mode 0600)")
-    c.add_argument("file", metavar="FILE")
+    c.add_argument("file", metavar="FILE", help="where to write the new key")
     c.add_argument("--force", action="store_true", help="replace FILE if it exists")
     s = sub.add_parser("show", help="the key's fingerprint (never the key)")
-    s.add_argument("file", metavar="FILE")
+    s.add_argument("file", metavar="FILE", help="a key file (gcs keys create)")
     i = sub.add_parser(
         "install",
         help="send the key to a vehicle (SETUP_SIGNING) over a "
@@ -69,7 +69,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="how to reach the vehicle, e.g. udpin://127.0.0.1:14540 or "
         "serial:///dev/ttyACM0?baud=115200",
     )
-    i.add_argument("--system-id", required=True, type=_system_id, metavar="N")
+    i.add_argument("--system-id", required=True, type=_system_id, metavar="N",
+                   help="the vehicle's MAVLink system id, 1..255")
     i.add_argument(
         "--current-key",
         metavar="FILE",

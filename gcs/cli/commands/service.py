@@ -28,21 +28,29 @@ from gcs.cli.commands.live import (
     until_signal,
 )
 from gcs.cli.commands.missions import load_mission_file
+from gcs.cli.commands.web import start_web_options
 from gcs.cli.common import ExitCode, UserError, mission_exit
-from gcs.cli.display import LiveStatus, print_summary
+from gcs.cli.display import LiveStatus, Margins, print_summary
 from gcs.mission import Mission, MissionError, MissionSummary, VehicleSpec, parse_mission
+from gcs.mission.slices import select
+from gcs.web.server import WebServerError
 
 __all__ = ["link", "start"]
 
 
 def start(args: argparse.Namespace) -> int:
-    """Fly the mission with the live display; :attr:`ExitCode.OK` if it completed."""
+    """Fly the mission with the live display; the exit status says how it ended
+    (:func:`~gcs.cli.common.mission_exit`: completed, refused, aborted, on request, unsafe)."""
     quiet_logging(args.verbose)
     mission = load_mission_file(args.mission)
+    web = start_web_options(args)  # --web / --no-web (gcs.cli.commands.web): checked first
     finished: list[MissionSummary] = []  # the summary, also of a run Ctrl-C interrupted
-    with LiveStatus(not args.quiet, mission.name, len(mission.vehicle_list())) as live:
+    ids = [v.id for v in mission.vehicle_list()]
+    with LiveStatus(not args.quiet, mission.name, len(ids), margins=Margins.of(mission),
+                    ids=ids) as live:
         opts = ServiceOptions(
             on_summary=finished.append,
+            on_supervisor=live.attach,  # the per-vehicle rows read its vehicle handles
             sim=args.sim,
             summary_path=Path(args.summary) if args.summary else None,
             log_path=Path(args.log) if args.log else None,
@@ -53,6 +61,7 @@ def start(args: argparse.Namespace) -> int:
             # alone is useless without its endpoint (its links would find another one there).
             listen_optional=default_endpoint(args) and not args.planner_only,
             on_notice=lambda line: print(f"gcs start: {line}", file=sys.stderr, flush=True),
+            web=web,
         )
         interrupted = False
         try:
@@ -61,6 +70,8 @@ def start(args: argparse.Namespace) -> int:
             interrupted = True
         except SummaryError as exc:
             raise UserError(str(exc)) from None
+        except WebServerError as exc:  # an address asked for with --web
+            raise UserError(f"{exc}: choose another with --web HOST:PORT, or --no-web") from None
         except EndpointInUse as exc:
             raise UserError(f"{exc}: choose another port with --listen tcp/127.0.0.1:PORT"
                             + ("" if args.planner_only else ", or --no-listen")) from None
@@ -75,7 +86,7 @@ def start(args: argparse.Namespace) -> int:
         return ExitCode.INTERRUPTED
     if not args.quiet:
         print_summary(summary)
-    return mission_exit(summary.completed, summary.safe)
+    return mission_exit(summary.completed, summary.safe, summary.outcome)
 
 
 def _targets(args: argparse.Namespace) -> tuple[Mission, list[VehicleSpec]]:
@@ -84,11 +95,11 @@ def _targets(args: argparse.Namespace) -> tuple[Mission, list[VehicleSpec]]:
     if args.mission:
         mission = load_mission_file(args.mission)
         specs = mission.vehicle_list()
-        if args.vehicles:
-            wanted = [v.strip() for v in args.vehicles.split(",") if v.strip()]
-            unknown = sorted(set(wanted) - {v.id for v in specs})
-            if unknown:
-                raise UserError(f"--vehicles: {', '.join(unknown)} not in {args.mission}")
+        if args.vehicles:  # a shard: ids, ranges (uav1..uav250) and mixes (gcs.mission.slices)
+            try:
+                wanted = set(select(args.vehicles, [v.id for v in specs]))
+            except ValueError as exc:
+                raise UserError(f"{exc} ({args.mission}); name that file's vehicle ids") from None
             specs = [v for v in specs if v.id in wanted]
         return mission, specs
     if not (args.uri and args.vehicle):
@@ -148,7 +159,10 @@ def link(args: argparse.Namespace) -> int:
         session = await open_session_async(bus)
         try:
             sub = mission.model_copy(update={"vehicles": specs})
-            async with open_links(sub, force_sim=args.sim, world=world) as (handles, links):
+            rates = ({"mavlink": {"position_rate_hz": args.position_hz}}
+                     if getattr(args, "position_hz", None) else None)
+            async with open_links(sub, force_sim=args.sim, world=world,
+                                  link_options=rates) as (handles, links):
                 guard = link_guard(mission, room=bool(args.mission or args.arena))
                 bridge = LinkBridge(session, links, keys, name=args.name, guard=guard)
                 await bridge.start()
