@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import jsonschema
 import pytest
 import yaml
 
@@ -53,7 +54,6 @@ def test_schema_is_for_editors() -> None:
 
 
 def test_shipped_missions_validate_and_typos_do_not() -> None:
-    jsonschema = pytest.importorskip("jsonschema")
     schema = mission_json_schema()
     jsonschema.Draft7Validator.check_schema(schema)
     validator = jsonschema.Draft7Validator(schema)
