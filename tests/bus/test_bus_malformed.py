@@ -150,6 +150,9 @@ def test_malformed_payloads_on_every_key_are_counted_and_dropped():
                              and st.stamp_s == last)
 
             real_seq = planner.fleet.handles["v1"].state.seq  # the bridge's last sample
+            # The state marker jumps 10 numbers ahead: gcs.bus.trust believes such a jump only
+            # once a bridge at 50 Hz could have published that many (0.2 s after the last).
+            await asyncio.sleep(0.5)
 
             # Publish garbage then a marker on each key, once someone listens there.
             for name, key in KEY_OF.items():
