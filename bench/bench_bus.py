@@ -33,6 +33,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import os
 import signal
 import struct
@@ -63,7 +64,8 @@ from gcs.bus.session import (  # noqa: E402
     listen_locators,
     open_session,
 )
-from links.base import LandedState  # noqa: E402
+from gcs.bus.tuning import settle_heap  # noqa: E402
+from links.base import LandedState, VehicleTelemetry  # noqa: E402
 from links.memory import MemoryLink  # noqa: E402
 
 KEYS = KeySpace.for_mission("bench")
@@ -116,8 +118,7 @@ async def child_bus(endpoint: str, n: int, rate_hz: float, warmup_s: float, run_
     link = MemoryLink(vehicle_ids(n))
     loop = asyncio.get_running_loop()
     lat: list[float] = []
-    t_record = time.monotonic() + warmup_s
-    t_end = t_record + run_s
+    t_record = t_end = math.inf  # set once the bridge is up (its start-up is not measured)
 
     def on_setpoint(vid: str, sp: Setpoint) -> None:
         now = time.monotonic()
@@ -135,6 +136,8 @@ async def child_bus(endpoint: str, n: int, rate_hz: float, warmup_s: float, run_
                         on_setpoint=on_setpoint,
                         guard=GuardSettings(max_age_s=60.0, hold_after_s=60.0))
     await bridge.start()
+    t_record = time.monotonic() + warmup_s
+    t_end = t_record + run_s
     vs = [link.vehicle(v) for v in vehicle_ids(n)]
     pos, vel = [1.2345, -2.3456, 3.4567], [0.1234, 0.2345, -0.3456]
 
@@ -144,6 +147,7 @@ async def child_bus(endpoint: str, n: int, rate_hz: float, warmup_s: float, run_
                      armed=True, mode="OFFBOARD", landed=LandedState.IN_AIR, autopilot="px4")
 
     await tick(rate_hz, warmup_s, report_all)
+    settle_heap(collect=False)  # what start-up built lives on: later collections skip it (p99)
     cpu0 = time.process_time()
     await tick(rate_hz, run_s, report_all)
     cpu = time.process_time() - cpu0
@@ -242,12 +246,22 @@ async def run_bus(children: Children, tmp: Path, n: int, rate_hz: float, warmup_
     session, ep = planner_session()
     fleet = BusFleet(session, KEYS, vehicle_ids(n), shard_behind_s=60.0)
     answer = np.array([0.1, 0.2, 0.3])
-    fleet.on_state(lambda t: fleet.handles[t.vehicle_id].set_velocity(answer))
+    first = asyncio.Event()
+
+    def on_state(t: VehicleTelemetry) -> None:
+        fleet.handles[t.vehicle_id].set_velocity(answer)
+        first.set()
+
+    fleet.on_state(on_state)
     await fleet.start()
     out = tmp / f"bus{n}.json"
     p = children.spawn(out, "bus", ep, str(n), str(rate_hz), str(warmup_s), str(run_s))
     try:
-        await asyncio.sleep(warmup_s + 1.0)  # the child's session, bridge and warm-up
+        # The child's start-up (a thousand vehicles' declarations) is not measured: the
+        # window starts a warm-up after the first state, as the child's does.
+        await asyncio.wait_for(first.wait(), 120.0)
+        await asyncio.sleep(warmup_s)
+        settle_heap(collect=False)
         cpu0 = time.process_time()
         await asyncio.sleep(run_s)
         cpu = time.process_time() - cpu0

@@ -3,6 +3,14 @@
     .venv/bin/python -m bench.bench_planner            # N = 7 ... 1000, ILP up to N = 200
     .venv/bin/python -m bench.bench_planner --ilp-max 500 --steps 200
     .venv/bin/python -m bench.bench_planner --sizes 500,1000 --offloop   # gcs start above N=200
+    .venv/bin/python -m bench.bench_planner --loop --sizes 250,1000 --baseline HEAD
+
+With ``--loop`` the whole control step of ``gcs start --planner-only`` is measured instead (see
+:mod:`bench.planner_loop`): telemetry in, estimator, losses, plan, safety filter, observer, step
+log and the status publication, in CPU ms per step; ``--baseline REV`` measures the same loop
+on the tree of git revision REV (extracted with ``git archive`` to a temporary folder) in the
+same run; ``--files A,B`` instead takes the working tree with only files A and B at REV (one
+change measured alone while others edit the rest of the tree).
 
 For each N, a swarm flies an arrow towards a goal that jumps 90 degrees every 40 steps (so the
 allocation really changes); the planner is stepped on the positions of a simple integrator of its
@@ -86,7 +94,21 @@ def main() -> None:
     ap.add_argument("--ilp-max", type=int, default=200, help="largest N for the ILP baseline")
     ap.add_argument("--offloop", action="store_true",
                     help="allocation in a worker thread, as gcs start above N = 200")
+    ap.add_argument("--loop", action="store_true",
+                    help="the whole live control step (step log and status included), CPU ms")
+    ap.add_argument("--baseline", default=None, metavar="REV",
+                    help="with --loop: also measure git revision REV's tree in the same run")
+    ap.add_argument("--files", default=None, metavar="PATHS",
+                    help="with --baseline: the working tree with only these files (comma-"
+                         "separated repository paths) at REV, shown as REV*")
+    ap.add_argument("--profile", default=None, metavar="FILE",
+                    help="with --loop: cProfile the loop of the largest N to FILE")
     args = ap.parse_args()
+    if args.loop:
+        from bench.planner_loop import main_loop
+        main_loop([int(s) for s in args.sizes.split(",")], args.steps, args.baseline,
+                  args.profile, args.files.split(",") if args.files else None)
+        return
     if args.offloop:
         print(f"{'N':>5} {'step median':>12} {'step p90':>9} {'step max':>9} "
               f"{'alloc latency median':>21} {'max':>8}")

@@ -1015,3 +1015,4 @@ goals:
   timeout_s: 600
 control: {rate_hz: 10}
 timeouts: {connect_s: 120, vehicle_lost_s: 2.0, takeoff_s: 120, land_s: 120}
+safety: {latency_s: 0.05, latency_jitter_s: 0.05}

@@ -153,6 +153,18 @@ async def open_links(
         yield {v.id: handles[v.id] for v in vehicles}, links
 
 
+LARGE_SWARM_STATUS_N = 200  # vehicles from which the live status goes out at 5 Hz
+LARGE_SWARM_STATUS_PERIOD_S = 0.2
+
+
+def status_period(mission: Mission) -> float:
+    """How often the live status is published, s (0: every control step). A status is about
+    60 bytes per vehicle of JSON, built and sent by the control loop; from
+    ``LARGE_SWARM_STATUS_N`` vehicles it goes out at 5 Hz, which ``gcs watch`` and the web view
+    (10 Hz pages) still follow, instead of costing the loop 5 % at 1000 vehicles."""
+    return LARGE_SWARM_STATUS_PERIOD_S if len(mission.vehicle_list()) >= LARGE_SWARM_STATUS_N \
+        else 0.0
+
 async def open_bus(options: ServiceOptions) -> zenoh.Session:
     """The service's bus session. A taken default endpoint (``listen_optional``) is not worth
     failing the mission for: the bus then stays in the process, and ``on_notice`` says so.
@@ -246,7 +258,8 @@ async def run_service(mission: Mission, options: ServiceOptions) -> MissionSumma
 
             sup = Supervisor(mission, bus.fleet.vehicles(), LoopClock(), log_writer=writer,
                              on_status=on_status, on_event=on_event, requests=requests,
-                             rules=FlightRules(judge_final_states=True))
+                             rules=FlightRules(judge_final_states=True,
+                                               status_period_s=status_period(mission)))
             if options.on_supervisor:
                 options.on_supervisor(sup)
             try:

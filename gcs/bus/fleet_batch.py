@@ -16,9 +16,16 @@ import threading
 from collections import deque
 from collections.abc import Callable
 
+import numpy as np
 import zenoh
 
-from gcs.bus.batch import MAX_BATCH_ENTRIES, encode_setpoints
+from gcs.bus.batch import MAX_BATCH_ENTRIES
+from gcs.bus.batch_columns import (
+    F_STATE_SEQ,
+    F_STATE_STAMP,
+    TableCache,
+    encode_setpoint_columns,
+)
 from gcs.bus.handoff import BusCounters, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace
 from gcs.bus.schema import Setpoint
@@ -43,12 +50,15 @@ class SetpointOutbox:
         self._log = log
         self._wall = wall
         self._source = source
-        self._pending: dict[str, dict[str, Setpoint]] = {}
+        # link -> vehicle -> (seq, vx, vy, vz, sent_s, state_seq, state_stamp_s): checked values
+        self._pending: dict[str, dict[str, tuple | None]] = {}
+        self._order: dict[str, tuple[str, ...]] = {}  # link -> its vehicles, first heard first
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread: int | None = None
         self._scheduled = False
         self.batches_sent = 0
+        self._tables = TableCache()
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
@@ -57,10 +67,19 @@ class SetpointOutbox:
     def buffer(self, link: str, sp: Setpoint) -> bool:
         """Queue ``sp`` for ``link``'s next batch; False if the outbox is not running (the
         caller then publishes it alone)."""
+        return self.add(link, sp.vehicle_id, (sp.seq, *sp.velocity, sp.sent_s, sp.state_seq,
+                                              sp.state_stamp_s))
+
+    def add(self, link: str, vehicle_id: str, row: tuple) -> bool:
+        """:meth:`buffer` of a set point as its checked values: (seq, vx, vy, vz (m/s world
+        ENU), sent_s (UNIX s), state_seq or None, state_stamp_s or None)."""
         loop = self._loop
         if loop is None or loop.is_closed():
             return False
-        self._pending.setdefault(link, {})[sp.vehicle_id] = sp
+        sps = self._pending.get(link)
+        if sps is None:
+            sps = self._pending[link] = dict.fromkeys(self._order.get(link, ()))
+        sps[vehicle_id] = row
         if not self._scheduled:
             self._scheduled = True
             try:
@@ -78,17 +97,28 @@ class SetpointOutbox:
         self._scheduled = False
         pending, self._pending = self._pending, {}
         for link, sps in pending.items():
-            items = list(sps.values())
-            for i in range(0, len(items), MAX_BATCH_ENTRIES):
-                self._send(link, items[i : i + MAX_BATCH_ENTRIES])
+            # Rows in the same order every step (the link's vehicles as first heard), so the
+            # batch's string table repeats and both ends reuse it (TableCache).
+            self._order[link] = tuple(sps)
+            ids = [vid for vid, row in sps.items() if row is not None]
+            rows = [row for row in sps.values() if row is not None]
+            for i in range(0, len(ids), MAX_BATCH_ENTRIES):
+                self._send(link, ids[i : i + MAX_BATCH_ENTRIES], rows[i : i + MAX_BATCH_ENTRIES])
 
-    def _send(self, link: str, sps: list[Setpoint]) -> None:
+    def _send(self, link: str, ids: list[str], rows: list[tuple]) -> None:
         try:
             pub = self._pubs.get(link)
             if pub is None:
                 pub = self._pubs[link] = QOS_SETPOINT.publisher(
                     self._session, self._keys.setpoint_batch(link))
-            pub.put(encode_setpoints(sps, sent_s=self._wall(), source=self._source))
+            seq, vx, vy, vz, sent, sseq, sstamp = zip(*rows, strict=True)
+            pub.put(encode_setpoint_columns(
+                source=self._source, sent_s=self._wall(), ids=ids,
+                flags=[(0 if q is None else F_STATE_SEQ) | (0 if t is None else F_STATE_STAMP)
+                       for q, t in zip(sseq, sstamp, strict=True)],
+                seq=seq, velocity=np.array((vx, vy, vz), dtype=float).T, sent=sent,
+                state_seq=[q or 0 for q in sseq], state_stamp_s=[t or 0.0 for t in sstamp],
+                tables=self._tables))
             self._counters.count_published()
             self.batches_sent += 1
         except Exception as e:
@@ -117,12 +147,13 @@ class BatchQueue:
 
     def __init__(self, handoff: LoopHandoff, handle: Callable[[str, bytes], None],
                  counters: BusCounters, on_error: Callable[[BaseException], None],
-                 max_pending: int = 8) -> None:
+                 max_pending: int = 8, drop_reason: str = "batch_superseded") -> None:
         self._handoff = handoff
         self._handle = handle
         self._counters = counters
         self._on_error = on_error
         self._max = max_pending
+        self._drop_reason = drop_reason
         self._items: deque[tuple[str, bytes]] = deque()
         self._pending = False
         self._lock = threading.Lock()
@@ -132,13 +163,17 @@ class BatchQueue:
             self._items.append((key, payload))
             while len(self._items) > self._max:
                 self._items.popleft()
-                self._counters.count_drop("batch_superseded")
+                self._counters.count_drop(self._drop_reason)
             if self._pending:
                 return
             self._pending = True
         if not self._handoff.call(self._drain):
             with self._lock:
                 self._pending = False
+
+    def drain(self) -> None:
+        """Handle every stored batch now (on the loop; the scheduled drain then finds none)."""
+        self._drain()
 
     def _drain(self) -> None:
         with self._lock:

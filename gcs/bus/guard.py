@@ -31,6 +31,7 @@ from links.envelope import Envelope, Plausibility, Verdict
 __all__ = ["GuardSettings", "SetpointVerdict", "VehicleGuard", "WatchdogAction"]
 
 _REMEMBERED_SAMPLES = 256  # at 50 Hz, 5 s of published samples
+_BELIEVED = Verdict(True)
 
 
 @dataclass(frozen=True)
@@ -101,14 +102,15 @@ class VehicleGuard:
 
     def judge_position(self, position: np.ndarray | None, t: float) -> Verdict:
         if position is None or self.plausibility is None:
-            return Verdict(True)
+            return _BELIEVED
         return self.plausibility.judge(position, t)
 
     def published(self, seq: int, t: float) -> None:
         """Sample ``seq`` went out on the bus at ``t``."""
-        self._published[seq] = t
-        while len(self._published) > _REMEMBERED_SAMPLES:
-            self._published.popitem(last=False)
+        p = self._published
+        p[seq] = t
+        if len(p) > _REMEMBERED_SAMPLES:
+            p.popitem(last=False)
 
     def beyond_fence(self, position: np.ndarray | None, airborne: bool) -> bool:
         """Whether the vehicle must be held and landed for leaving the room (once)."""

@@ -118,7 +118,11 @@ class LoopHandoff:
 
     def call(self, fn: Callable[..., object], *args: object) -> bool:
         try:
-            self.loop.call_soon_threadsafe(fn, *args)
+            # On the loop's own thread (asyncio's running-thread mark) no wake-up is needed.
+            if threading.get_ident() == getattr(self.loop, "_thread_id", None):
+                self.loop.call_soon(fn, *args)
+            else:
+                self.loop.call_soon_threadsafe(fn, *args)
         except RuntimeError:  # loop closed: the component is shutting down
             self._counters.count_drop("loop_closed")
             return False
@@ -161,6 +165,7 @@ class LatestSlots(Generic[K, V]):
     ``put`` overwrites the key's slot and schedules one drain if none is pending; the drain calls
     ``on_value(key, value)`` for each slot filled since the last drain. Values superseded before
     the drain are never delivered: this is latest-value semantics, and nothing can grow.
+    ``on_batch``, if given, is then called once with every value of the drain (key -> value).
     """
 
     def __init__(
@@ -168,9 +173,11 @@ class LatestSlots(Generic[K, V]):
         handoff: LoopHandoff,
         on_value: Callable[[K, V], None],
         on_error: Callable[[BaseException], None] | None = None,
+        on_batch: Callable[[dict[K, V]], None] | None = None,
     ) -> None:
         self._handoff = handoff
         self._on_value = on_value
+        self._on_batch = on_batch
         self._on_error = on_error
         self._slots: dict[K, V] = {}
         self._pending = False
@@ -208,9 +215,12 @@ class LatestSlots(Generic[K, V]):
         with self._lock:
             items, self._slots = self._slots, {}
             self._pending = False
+        on_value, on_error = self._on_value, self._on_error
         for k, v in items.items():
             try:
-                self._on_value(k, v)
+                on_value(k, v)
             except Exception as e:  # a consumer's bug must not stop delivery to the others
-                if self._on_error is not None:
-                    self._on_error(e)
+                if on_error is not None:
+                    on_error(e)
+        if self._on_batch is not None:
+            self._on_batch(items)  # after the per-key calls: all of this drain at once

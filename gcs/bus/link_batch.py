@@ -5,6 +5,11 @@ set-point batches taken apart into the bridge's per-vehicle slots.
 the first snapshot after a quiet period schedules the batch with ``loop.call_soon``, so every
 snapshot a link delivers in one burst (one loop iteration) goes into the same batch; after a
 batch the next one waits for the rest of the period (``period_s``).
+
+:class:`BatchServer` builds each state batch from columns (:mod:`gcs.bus.batch_columns`): the
+schema's bounds are checked per column, and a :class:`~gcs.bus.schema.VehicleState` is built
+only for the JSON state beside the batch (when due) or for a batch that holds a value out of
+bounds (then every row is judged alone, and only the bad ones are dropped).
 """
 
 from __future__ import annotations
@@ -13,10 +18,29 @@ import asyncio
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import zenoh
 
-from gcs.bus.batch import MAX_BATCH_ENTRIES, decode_setpoints, encode_states
+from gcs.bus.batch import MAX_BATCH_ENTRIES, encode_states, state_of
+from gcs.bus.batch_columns import (
+    F_ARMED,
+    F_BATTERY_REM,
+    F_BATTERY_V,
+    F_CONNECTED,
+    F_POSITION,
+    F_STATE_SEQ,
+    F_VELOCITY,
+    LANDED_CODE,
+    MAX_BATTERY_V,
+    MAX_COORD_M,
+    MAX_SPEED_MS,
+    MAX_TIME_S,
+    TableCache,
+    decode_setpoint_columns,
+    encode_state_columns,
+)
 from gcs.bus.schema import PayloadError, VehicleState, encode
+from links.base import LandedState, VehicleTelemetry
 
 if TYPE_CHECKING:
     from gcs.bus.fleet_batch import BatchQueue
@@ -34,14 +58,20 @@ class StateBatcher:
         self._loop = loop
         self._period_s = period_s
         self._flush = flush
-        self._dirty: dict[str, None] = {}  # insertion-ordered set
+        # Every vehicle ever marked, in the order first marked -> dirty now. Batches list
+        # their vehicles in this order, so the batch's string table repeats (TableCache).
+        self._dirty: dict[str, bool] = {}
+        self._count = 0
         self._last = float("-inf")
         self._handle: asyncio.Handle | None = None
         self.batches = 0
 
     def mark(self, vehicle_id: str) -> None:
         """``vehicle_id`` has a new snapshot to publish."""
-        self._dirty[vehicle_id] = None
+        d = self._dirty
+        if not d.get(vehicle_id, False):
+            d[vehicle_id] = True
+            self._count += 1
         if self._handle is not None:
             return
         due = self._last + self._period_s
@@ -59,9 +89,11 @@ class StateBatcher:
 
     def _run(self) -> None:
         self._handle = None
-        if not self._dirty:
+        if not self._count:
             return
-        ids, self._dirty = list(self._dirty), {}
+        d = self._dirty
+        ids = [vid for vid, dirty in d.items() if dirty]
+        self._dirty, self._count = dict.fromkeys(d, False), 0
         self._last = self._loop.time()
         self.batches += 1
         self._flush(ids)
@@ -71,6 +103,83 @@ class StateBatcher:
             self._handle.cancel()
             self._handle = None
         self._dirty.clear()
+        self._count = 0
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _within(a: np.ndarray, lo: float, hi: float) -> bool:
+    return bool(((a >= lo) & (a <= hi)).all())  # False for NaN too
+
+
+class _Rows:
+    """The columns of one state batch, gathered row by row from link snapshots."""
+
+    def __init__(self) -> None:
+        self.vehicles: list[Any] = []
+        self.snapshots: list[VehicleTelemetry] = []
+        self.connected: list[bool] = []
+        self.ids: list[str] = []
+        self.flags: list[int] = []
+        self.landed: list[int] = []
+        self.modes: list[str] = []
+        self.autopilots: list[str] = []
+        self.stamps: list[object] = []
+        self.pos: list[object] = []
+        self.vel: list[object] = []
+        self.bv: list[object] = []
+        self.br: list[object] = []
+        self.lq: list[object] = []
+
+    def add(self, v: Any, t: VehicleTelemetry, connected: bool) -> None:
+        p, u, bv, br = t.position, t.velocity, t.battery_v, t.battery_remaining
+        self.vehicles.append(v)
+        self.snapshots.append(t)
+        self.connected.append(connected)
+        self.ids.append(v.vehicle_id)
+        self.flags.append((F_POSITION if p is not None else 0)
+                          | (F_VELOCITY if u is not None else 0)
+                          | (F_BATTERY_V if bv is not None else 0)
+                          | (F_BATTERY_REM if br is not None else 0)
+                          | (F_ARMED if t.armed else 0) | (F_CONNECTED if connected else 0))
+        landed = t.landed
+        # KeyError for anything but a LandedState (a plain string equal to one would hash alike)
+        self.landed.append(LANDED_CODE[landed] if type(landed) is LandedState else -1)
+        self.modes.append(t.mode if type(t.mode) is str else str(t.mode))
+        self.autopilots.append(t.autopilot if type(t.autopilot) is str else str(t.autopilot))
+        self.stamps.append(t.stamp_s)
+        self.pos.append(_ZERO3 if p is None else p)
+        self.vel.append(_ZERO3 if u is None else u)
+        self.bv.append(0.0 if bv is None else bv)
+        self.br.append(0.0 if br is None else br)
+        self.lq.append(t.link_quality)
+
+    def arrays(self) -> dict[str, Any] | None:
+        """The numeric columns, or None if any value is malformed or beyond the schema's
+        bounds (the caller then judges each row alone)."""
+        try:
+            cols = {
+                "stamp_s": np.array(self.stamps, dtype=float),
+                "position": np.array(self.pos, dtype=float).reshape(-1, 3),
+                "velocity": np.array(self.vel, dtype=float).reshape(-1, 3),
+                "battery_v": np.array(self.bv, dtype=float),
+                "battery_remaining": np.array(self.br, dtype=float),
+                "link_quality": np.array(self.lq, dtype=float),
+            }
+        except Exception:  # a None, a wrong shape, a string: judged row by row
+            return None
+        n = len(self.ids)
+        if (cols["position"].shape[0] != n or cols["velocity"].shape[0] != n
+                or -1 in self.landed
+                or not _within(cols["stamp_s"], -MAX_TIME_S, MAX_TIME_S)
+                or not _within(cols["position"], -MAX_COORD_M, MAX_COORD_M)
+                or not _within(cols["velocity"], -MAX_SPEED_MS, MAX_SPEED_MS)
+                or not _within(cols["battery_v"], 0.0, MAX_BATTERY_V)
+                or not _within(cols["battery_remaining"], 0.0, 1.0)
+                or not _within(cols["link_quality"], 0.0, 1.0)):
+            return None
+        return cols
 
 
 class BatchServer:
@@ -89,13 +198,16 @@ class BatchServer:
     _batch_queue: BatchQueue | None
     _json_period_s: float
     _wall: Callable[[], float]
+    _tables: TableCache
+    _on_setpoint: Callable[[str, Any], None] | None
 
     if TYPE_CHECKING:  # the bridge's own
         def _state_message(self, v: Any, now: float) -> VehicleState | None: ...
 
         def _put(self, pub: zenoh.Publisher, payload: bytes) -> None: ...
 
-        def _apply_setpoint(self, vid: str, sp: Any) -> None: ...
+        def _apply(self, v: Any, state_seq: int | None, velocity: np.ndarray,
+                   now: float) -> bool: ...
 
         def _consumer_error(self, e: BaseException) -> None: ...
 
@@ -105,14 +217,56 @@ class BatchServer:
         if self._closed or self._loop is None or self._batch_pub is None:
             return
         now = self._loop.time()
-        states = []
+        rows = _Rows()
+        vehicles = self._vehicles
         for vid in ids:
-            v = self._vehicles.get(vid)
-            msg = None if v is None else self._state_message(v, now)
-            if v is None or msg is None:
+            v = vehicles.get(vid)
+            if v is None or v.pending is None:
                 continue
-            states.append(msg)
-            self._json_state(v, msg, now)
+            t, v.pending = v.pending, None
+            v.last_pub = now
+            rows.add(v, t, bool(v.handle.connected()))
+        cols = rows.arrays() if rows.ids else None
+        if cols is None:
+            self._flush_models(rows, now)
+            return
+        wall = self._wall()
+        seqs = []
+        for v in rows.vehicles:
+            seq = v.seq
+            seqs.append(seq)
+            v.guard.published(seq, now)
+            v.seq = seq + 1
+        for i in range(0, len(seqs), MAX_BATCH_ENTRIES):
+            part = slice(i, i + MAX_BATCH_ENTRIES)
+            try:
+                payload = encode_state_columns(
+                    source=self.name, sent_s=wall, ids=rows.ids[part], flags=rows.flags[part],
+                    landed=rows.landed[part], modes=rows.modes[part],
+                    autopilots=rows.autopilots[part], seq=seqs[part],
+                    tables=self._tables, **{k: c[part] for k, c in cols.items()})
+            except Exception as e:  # checked columns always encode; belt and braces
+                self.counters.count_drop("batch_encode")
+                self._log.warning("batch", "bridge %s: batch not sent: %s", self.name, e)
+                continue
+            self._put(self._batch_pub, payload)
+        # After the batch: the planner hears each sample first where it flies it, and the
+        # JSON copy of it is a duplicate it ignores (no second answer, no second batch).
+        for k, v in enumerate(rows.vehicles):
+            self._json_state(v, (rows.snapshots[k], seqs[k], wall, rows.connected[k]), now)
+
+    def _flush_models(self, rows: _Rows, now: float) -> None:
+        """A batch with a malformed or out-of-bounds value: each row judged alone (the bad
+        ones counted, logged and dropped), the rest sent."""
+        if self._batch_pub is None:
+            return
+        states, served = [], []
+        for v, t in zip(rows.vehicles, rows.snapshots, strict=True):
+            v.pending = t
+            msg = self._state_message(v, now)
+            if msg is not None:
+                states.append(msg)
+                served.append(v)
         for i in range(0, len(states), MAX_BATCH_ENTRIES):
             try:
                 payload = encode_states(states[i : i + MAX_BATCH_ENTRIES], sent_s=self._wall(),
@@ -122,28 +276,42 @@ class BatchServer:
                 self._log.warning("batch", "bridge %s: batch not sent: %s", self.name, e)
                 continue
             self._put(self._batch_pub, payload)
+        for v, msg in zip(served, states, strict=True):
+            self._json_state(v, msg, now)
 
-    def _json_state(self, v: Any, msg: VehicleState, now: float) -> None:
+    def _json_state(self, v: Any, held: object, now: float) -> None:
         """The state on the vehicle's own key, at most every ``1/vehicle_state_rate_hz``; one
-        held back goes out when its period ends (so tools see the newest state)."""
+        held back goes out when its period ends (so tools see the newest state). ``held``: a
+        :class:`VehicleState`, or (snapshot, seq, sent_s, connected) to build it from."""
         due = v.json_last + self._json_period_s
         if now >= due:
             # The vehicles' JSON periods are spread over 16 phases (by the order they were
             # added), so that a thousand vehicles' JSON does not go out in one burst each second.
             phase = (v.index % 16) / 16 if v.json_last == float("-inf") else 0.0
             v.json_last, v.json_held = now - phase * self._json_period_s, None
-            self._put(v.state_pub, encode(msg))
+            self._send_json(v, held)
             return
-        v.json_held = msg
+        v.json_held = held
         if v.json_timer is None and self._loop is not None:
             v.json_timer = self._loop.call_at(due, self._flush_json, v)
 
+    def _send_json(self, v: Any, held: object) -> None:
+        msg = held
+        if isinstance(held, tuple):
+            t, seq, sent, connected = held
+            try:
+                msg = state_of(t, seq=seq, sent_s=sent, connected=connected, source=self.name)
+            except Exception:  # its batch's columns were checked: cannot happen
+                self.counters.count_drop("invalid_telemetry")
+                return
+        self._put(v.state_pub, encode(msg))  # type: ignore[arg-type]
+
     def _flush_json(self, v: Any) -> None:
         v.json_timer = None
-        msg, v.json_held = v.json_held, None
-        if msg is not None and not self._closed and self._loop is not None:
+        held, v.json_held = v.json_held, None
+        if held is not None and not self._closed and self._loop is not None:
             v.json_last = self._loop.time()
-            self._put(v.state_pub, encode(msg))
+            self._send_json(v, held)
 
     def _on_setpoint_batch(self, sample: zenoh.Sample) -> None:
         """Zenoh's thread: only store the batch (:class:`~gcs.bus.fleet_batch.BatchQueue`)."""
@@ -158,19 +326,26 @@ class BatchServer:
 
     def _handle_setpoint_batch(self, key: str, raw: bytes) -> None:
         """The loop: each entry of a set-point batch applied as a set point of its own would
-        be (:meth:`~gcs.bus.link_bridge.LinkBridge._apply_setpoint`: the same checks)."""
+        be (:meth:`~gcs.bus.link_bridge.LinkBridge._apply`: the same checks)."""
         self.counters.count_received()
         try:
-            batch = decode_setpoints(raw)
+            c = decode_setpoint_columns(raw, self._tables)
         except PayloadError as e:
             self._inbox.reject(key, e.kind.value, str(e))
             return
-        for sp in batch.setpoints:
-            if sp.vehicle_id in self._vehicles:
-                try:
-                    self._apply_setpoint(sp.vehicle_id, sp)
-                except Exception as e:  # a handle's bug must not stop the others
-                    self._consumer_error(e)
-            else:
-                self._inbox.reject(key, "unknown_vehicle", f"{sp.vehicle_id!r} not served")
-
+        if self._closed or self._loop is None:
+            return
+        now = self._loop.time()
+        vehicles, observe, apply = self._vehicles, self._on_setpoint, self._apply
+        vel, flags, state_seq = c.velocity, c.flags, c.state_seq
+        for i, vid in enumerate(c.ids):
+            v = vehicles.get(vid)
+            if v is None:
+                self._inbox.reject(key, "unknown_vehicle", f"{vid!r} not served")
+                continue
+            try:
+                q = state_seq[i] if flags[i] & F_STATE_SEQ else None
+                if apply(v, q, vel[i], now) and observe is not None:
+                    observe(vid, c.setpoint(i))
+            except Exception as e:  # a handle's bug must not stop the others
+                self._consumer_error(e)

@@ -40,6 +40,7 @@ import numpy as np
 import zenoh
 
 from gcs.bus.batch import state_of
+from gcs.bus.batch_columns import TableCache
 from gcs.bus.fleet_batch import BatchQueue
 from gcs.bus.guard import GuardSettings, SetpointVerdict, VehicleGuard, WatchdogAction
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
@@ -84,7 +85,7 @@ class _Vehicle:
     last_pub: float = float("-inf")  # loop time of the last state publication, s
     json_last: float = float("-inf")  # loop time of the last JSON state (batch mode), s
     index: int = 0  # order in which the bridge added it
-    json_held: VehicleState | None = None  # newest state held back by the JSON rate limit
+    json_held: object = None  # newest state held back by the JSON rate limit (see _json_state)
     json_timer: asyncio.TimerHandle | None = None
     pending: VehicleTelemetry | None = None  # newest snapshot not published yet
     timer: asyncio.TimerHandle | None = None
@@ -141,6 +142,7 @@ class LinkBridge(CommandServer, BatchServer):
         self._batch_pub: zenoh.Publisher | None = None
         self._batch_sub: zenoh.Subscriber | None = None
         self._batch_queue: BatchQueue | None = None
+        self._tables = TableCache()
         self._session = session
         self._links = [links] if isinstance(links, Link) else list(links)
         self.keys = keys
@@ -350,7 +352,10 @@ class LinkBridge(CommandServer, BatchServer):
             self.counters.count_drop("implausible", self.keys.state(v.vehicle_id))
             self._report(v, EventKind.IMPLAUSIBLE, f"position not believed: {verdict.reason}")
             return False
-        v.reported.discard(EventKind.IMPLAUSIBLE.value)
+        if v.reported:
+            v.reported.discard(EventKind.IMPLAUSIBLE.value)
+        if self.guard_settings.envelope is None:
+            return True
         airborne = snapshot.armed and snapshot.landed is not LandedState.ON_GROUND
         if v.guard.beyond_fence(snapshot.position, airborne):
             env = self.guard_settings.envelope
@@ -396,23 +401,32 @@ class LinkBridge(CommandServer, BatchServer):
         v = self._vehicles.get(vid)
         if v is None or self._closed or self._loop is None:
             return
-        now = self._loop.time()
-        verdict = v.guard.admit(sp.state_seq, now)
+        applied = self._apply(v, sp.state_seq, np.array(sp.velocity, dtype=float),
+                              self._loop.time())
+        if applied and self._on_setpoint is not None:
+            self._on_setpoint(vid, sp)
+
+    def _apply(self, v: _Vehicle, state_seq: int | None, velocity: np.ndarray,
+               now: float) -> bool:
+        """Fly one set point (m/s world ENU, computed from sample ``state_seq``) if the guard
+        lets it through, cut to the envelope; False: dropped (counted, reported)."""
+        verdict = v.guard.admit(state_seq, now)
         if verdict is not SetpointVerdict.APPLY:
-            self.counters.count_drop(f"setpoint_{verdict.value}", self.keys.setpoint(vid))
+            self.counters.count_drop(f"setpoint_{verdict.value}", self.keys.setpoint(v.vehicle_id))
             if verdict is SetpointVerdict.STALE:
-                age = v.guard.age(sp.state_seq, now) or 0.0
+                age = v.guard.age(state_seq, now) or 0.0
                 self._report(v, EventKind.STALE_SETPOINT,
                              f"set point {age:.2f} s after its telemetry (at most "
                              f"{self.guard_settings.max_age_s:g} s): dropped")
-            return
-        v.reported.discard(EventKind.STALE_SETPOINT.value)
-        tel = v.handle.telemetry()
-        v.handle.set_velocity(v.guard.clip(np.array(sp.velocity, dtype=float),
-                                           None if tel is None else tel.position))
+            return False
+        if v.reported:
+            v.reported.discard(EventKind.STALE_SETPOINT.value)
+        if self.guard_settings.envelope is not None:
+            tel = v.handle.telemetry()
+            velocity = v.guard.clip(velocity, None if tel is None else tel.position)
+        v.handle.set_velocity(velocity)
         self.setpoints_applied += 1
-        if self._on_setpoint is not None:
-            self._on_setpoint(vid, sp)
+        return True
 
     def _consumer_error(self, e: BaseException) -> None:
         self.counters.count_drop("handler_error")

@@ -37,44 +37,34 @@ import contextlib
 import logging
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterable
 
 import zenoh
 
-from gcs.bus.batch import decode_states, telemetry_of
+from gcs.bus.batch import telemetry_of
+from gcs.bus.batch_columns import F_CONNECTED, StateColumns, TableCache, decode_state_columns
 from gcs.bus.fleet_batch import BatchQueue, SetpointOutbox
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace, validate_ident
+from gcs.bus.remote_commands import CommandClient
 from gcs.bus.remote_handle import BusVehicleHandle
-from gcs.bus.schema import (
-    BusEvent,
-    Command,
-    CommandName,
-    CommandResult,
-    CommandStatus,
-    EventKind,
-    PayloadError,
-    Setpoint,
-    VehicleState,
-    decode,
-    encode,
-)
+from gcs.bus.schema import BusEvent, EventKind, PayloadError, Setpoint, VehicleState, encode
 from gcs.bus.session import QOS_COMMAND, QOS_SETPOINT, Undeclarable, undeclare
 from gcs.bus.shards import ShardBehind, ShardTable
 from gcs.bus.trust import Conflict, StateStreams, StateVerdict, TrustSettings
-from links.base import CommandError, CommandTimeout, VehicleHandle, VehicleTelemetry
+from links.base import VehicleHandle, VehicleTelemetry
 
 __all__ = ["BusFleet", "BusVehicleHandle"]
 
 log = logging.getLogger(__name__)
 
 StateCallback = Callable[[VehicleTelemetry], None]
+StatesCallback = Callable[[dict[str, VehicleTelemetry]], None]  # vehicle_id -> telemetry
 LivelinessCallback = Callable[[str, bool], None]  # (vehicle_id, alive)
 ConflictCallback = Callable[[Conflict], None]
 
 
-class BusFleet:
+class BusFleet(CommandClient):
     """Handles for ``vehicle_ids`` over ``session``.
 
     Args:
@@ -116,6 +106,7 @@ class BusFleet:
             validate_ident(vid, "vehicle id")
             self.handles[vid] = BusVehicleHandle(self, vid)
         self._state_callbacks: list[StateCallback] = []
+        self._states_callbacks: list[StatesCallback] = []
         self._liveliness_callbacks: list[LivelinessCallback] = []
         self._conflict_callbacks: list[ConflictCallback] = []
         self._events_pub: zenoh.Publisher | None = None
@@ -129,10 +120,20 @@ class BusFleet:
         self._shard_task: asyncio.Task[None] | None = None
         self._shard_callbacks: list[Callable[[ShardBehind], None]] = []
         self._batch_queue: BatchQueue | None = None
+        # States on the vehicles' own keys: queued by zenoh (no Python on its threads, so no
+        # GIL hand-over per message) and judged on the loop after the batches before them.
+        self._state_sub: zenoh.Subscriber | None = None
+        self._state_poll: asyncio.Task[None] | None = None
+        self._tables = TableCache()  # of the state batches (the loop)
 
     def on_state(self, callback: StateCallback) -> None:
         """Call ``callback`` on the loop with each vehicle's newest telemetry (latest value)."""
         self._state_callbacks.append(callback)
+
+    def on_states(self, callback: StatesCallback) -> None:
+        """Call ``callback`` on the loop once per hand-over with every vehicle's newest
+        telemetry since the last (vehicle_id -> telemetry; a whole batch at once)."""
+        self._states_callbacks.append(callback)
 
     def on_liveliness(self, callback: LivelinessCallback) -> None:
         """Call ``callback(vehicle_id, alive)`` on the loop when a bridge's token comes or goes."""
@@ -182,7 +183,7 @@ class BusFleet:
         return None if h is None else h.telemetry_age()
 
     def _down(self) -> dict[str, bool]:
-        return {vid: not h.alive or (h._state is not None and not h._state.connected)
+        return {vid: not h.alive or (h._has_state and not h._link_connected)
                 for vid, h in self.handles.items()}
 
     async def _watch_shards(self) -> None:
@@ -214,7 +215,8 @@ class BusFleet:
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         self._handoff = LoopHandoff(loop, self.counters)
-        self._slots = LatestSlots(self._handoff, self._deliver_state, self._consumer_error)
+        self._slots = LatestSlots(self._handoff, self._deliver_state, self._consumer_error,
+                                  on_batch=self._deliver_states)
         self._batch_queue = BatchQueue(self._handoff, self._handle_batch, self.counters,
                                        self._consumer_error)
         s = self._session
@@ -223,7 +225,10 @@ class BusFleet:
             self._entities.append(h._setpoint_pub)
         self._events_pub = QOS_COMMAND.publisher(s, self.keys.events)
         self._entities.append(self._events_pub)
-        self._entities.append(s.declare_subscriber(self.keys.all_states, self._on_state_sample))
+        self._state_sub = s.declare_subscriber(
+            self.keys.all_states, zenoh.handlers.RingChannel(4 * len(self.handles) + 64))
+        self._entities.append(self._state_sub)
+        self._state_poll = loop.create_task(self._poll_states())
         self._entities.append(
             s.declare_subscriber(self.keys.all_state_batches, self._on_batch_sample))
         self._outbox.start(loop)
@@ -236,6 +241,11 @@ class BusFleet:
 
     async def close(self) -> None:
         self._closed = True
+        if self._state_poll is not None:
+            self._state_poll.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._state_poll
+            self._state_poll = None
         if self._shard_task is not None:
             self._shard_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -258,10 +268,35 @@ class BusFleet:
 
     # zenoh threads
 
-    def _on_state_sample(self, sample: zenoh.Sample) -> None:
+    async def _poll_states(self, fast_s: float = 0.01, slow_s: float = 0.05) -> None:
+        """Every ``fast_s`` while a vehicle is not served through batches (its own key is its
+        only path: per-vehicle bridges, start-up), else every ``slow_s`` (the copies there
+        only confirm what the batches said)."""
+        while not self._closed:
+            self._drain_states()
+            slow = all(h.link is not None for h in self.handles.values())
+            await asyncio.sleep(slow_s if slow else fast_s)
+
+    def _drain_states(self) -> None:
+        """The loop: the batches heard so far first, then every state queued on the
+        vehicles' own keys (a sample's copy there follows its batch: a duplicate)."""
+        sub = self._state_sub
+        if sub is None or self._closed:
+            return
+        if self._batch_queue is not None:
+            self._batch_queue.drain()
+        for _ in range(4 * len(self.handles) + 64):
+            try:
+                sample = sub.try_recv()
+            except Exception:  # the subscriber was undeclared under us
+                return
+            if sample is None:
+                return
+            self._handle_state(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _handle_state(self, key: str, raw: bytes) -> None:
         try:
-            key = str(sample.key_expr)
-            msg = self._inbox.decode(key, sample.payload.to_bytes())
+            msg = self._inbox.decode(key, raw)
             if msg is None:
                 return
             vid = self.keys.vehicle_id_of(key)
@@ -294,33 +329,64 @@ class BusFleet:
         try:
             self.counters.count_received()
             try:
-                batch = decode_states(raw)
+                c = decode_state_columns(raw, self._tables)
             except PayloadError as e:
                 self._inbox.reject(key, e.kind.value, str(e))
                 return
             link = self.keys.batch_link_of(key)
-            if link is None or batch.source != link:
-                self._inbox.reject(key, "source_mismatch", f"batch names {batch.source!r}")
+            if link is None or c.source != link:
+                self._inbox.reject(key, "source_mismatch", f"batch names {c.source!r}")
                 return
-            now = self.monotonic()
-            heard = []
-            out: dict[str, VehicleTelemetry] = {}  # handed to the loop together
-            for msg in batch.states:
-                h = self.handles.get(msg.vehicle_id)
-                if h is None:
-                    self._inbox.reject(key, "unknown_vehicle",
-                                       f"{msg.vehicle_id!r} is not in this mission")
-                elif h._json_source != link:
-                    # Not (yet) confirmed on the vehicle's own, access-controlled key.
-                    self.counters.count_drop("unconfirmed_source", key)
-                elif self._accept(h, msg, key, now, link, out) is not None and h.link == link:
-                    heard.append(msg.vehicle_id)
-            self._shards.heard(link, heard, now)
-            if out and self._slots is not None:
-                self._slots.put_many(out)
+            self._judge_batch(key, link, c, self.monotonic())
         except Exception as e:
             self.counters.count_drop("internal")
             self.log.warning("batch", "fleet: state batch: %r", e)
+
+    def _judge_batch(self, key: str, link: str, c: StateColumns, now: float) -> None:
+        """Every row of one state batch, judged like a state of its own (:meth:`_accept`'s
+        rules, :meth:`StateStreams.judge_batch`), without building a model per row."""
+        handles, rows = self.handles, []
+        for i, vid in enumerate(c.ids):
+            h = handles.get(vid)
+            if h is None:
+                self._inbox.reject(key, "unknown_vehicle", f"{vid!r} is not in this mission")
+            elif h._json_source != link:
+                # Not (yet) confirmed on the vehicle's own, access-controlled key.
+                self.counters.count_drop("unconfirmed_source", key)
+            else:
+                rows.append(i)
+        ids, seq, flags, stamp = c.ids, c.seq, c.flags, c.stamp_s
+        verdicts, due = self.streams.judge_batch(
+            [ids[i] for i in rows], link, [seq[i] for i in rows],
+            [bool(flags[i] & F_CONNECTED) for i in rows], now, [stamp[i] for i in rows])
+        heard = []
+        out: dict[str, VehicleTelemetry] = {}  # handed to the loop together
+        accept, dup = StateVerdict.ACCEPT, StateVerdict.DUPLICATE
+        for i, verdict in zip(rows, verdicts, strict=True):
+            vid = ids[i]
+            h = handles[vid]
+            if verdict is accept:
+                t = c.telemetry(i, now)
+                h._set_row(c, i, t)
+                if h.link != link:
+                    h.link = link
+                    self._shards.move(vid, link)
+                out[vid] = t
+                heard.append(vid)
+            elif verdict is dup:
+                if h.link == link:
+                    heard.append(vid)
+            else:
+                self._inbox.reject(key, verdict.value,
+                                   _dropped(vid, link, int(seq[i]), verdict,
+                                            self.streams.bound_source(vid)))
+        for conflict in due:
+            if self._handoff is not None:
+                self._handoff.call(self._report_conflict, conflict)
+        self._shards.heard(link, heard, now)
+        if out and self._slots is not None and (self._state_callbacks
+                                                or self._states_callbacks):
+            self._slots.put_many(out)
 
     def _accept(self, h: BusVehicleHandle, msg: VehicleState, key: str, now: float,
                 link: str | None, out: dict[str, VehicleTelemetry] | None = None
@@ -339,19 +405,14 @@ class BusFleet:
             if link is not None and h.link != link:
                 h.link = link
                 self._shards.move(vid, link)
-            if self._slots is not None and self._state_callbacks:
+            if self._slots is not None and (self._state_callbacks or self._states_callbacks):
                 if out is not None:
                     out[vid] = t
                 else:
                     self._slots.put(vid, t)
         else:
-            bound = self.streams.bound_source(vid)
-            self._inbox.reject(
-                key,
-                verdict.value,
-                f"state from {msg.source!r} seq {msg.seq} dropped: {vid} is served by "
-                f"{bound!r}",
-            )
+            self._inbox.reject(key, verdict.value, _dropped(
+                vid, msg.source, msg.seq, verdict, self.streams.bound_source(vid)))
         conflict = self.streams.report_due(vid, now)
         if conflict is not None and self._handoff is not None:
             self._handoff.call(self._report_conflict, conflict)
@@ -383,6 +444,13 @@ class BusFleet:
     def _deliver_state(self, vid: str, t: VehicleTelemetry) -> None:
         for cb in self._state_callbacks:
             cb(t)
+
+    def _deliver_states(self, items: dict[str, VehicleTelemetry]) -> None:
+        for cb in self._states_callbacks:
+            try:
+                cb(items)
+            except Exception as e:
+                self._consumer_error(e)
 
     def _deliver_liveliness(self, vid: str, alive: bool) -> None:
         for cb in self._liveliness_callbacks:
@@ -422,95 +490,13 @@ class BusFleet:
             except Exception as e:
                 self._consumer_error(e)
 
-    # commands
 
-    async def command(
-        self, vehicle_id: str, command: CommandName, *, altitude_m: float | None = None
-    ) -> CommandResult:
-        """Send one command and wait for the bridge's answer.
-
-        Raises:
-            CommandError: the vehicle refused (``result`` is its answer), the request was
-                rejected, or no bridge serves the vehicle.
-            CommandTimeout: no answer within ``command_timeout_s``, or the vehicle did not
-                answer the bridge in time.
-        """
-        name = command.value
-        try:
-            cmd = Command(
-                command=command,
-                altitude_m=altitude_m,
-                request_id=uuid.uuid4().hex[:16],
-                sent_s=self.wall(),
-            )
-        except Exception as e:
-            raise CommandError(vehicle_id, name, f"invalid request: {e}") from None
-        loop = asyncio.get_running_loop()
-        done: asyncio.Future[CommandResult | str] = loop.create_future()
-        key = self.keys.cmd(vehicle_id)
-        started = self.monotonic()
-
-        def settle(value: CommandResult | str) -> None:
-            if not done.done():
-                done.set_result(value)
-
-        def on_reply(reply: zenoh.Reply) -> None:
-            try:
-                if reply.ok is not None:
-                    value: CommandResult | str = decode(reply.ok.payload.to_bytes(), CommandResult)
-                else:
-                    value = "error:" + reply.err.payload.to_string()[:200]  # type: ignore[union-attr]
-            except PayloadError as e:
-                self.counters.count_drop(e.kind.value, key)
-                value = f"error:unreadable reply: {e}"
-            except Exception as e:
-                value = f"error:{e!r}"
-            # RuntimeError: the loop closed while the reply was in flight.
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(settle, value)
-
-        def on_done() -> None:
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(settle, "done")
-
-        try:
-            self._session.get(
-                key,
-                zenoh.handlers.Callback(on_reply, on_done),
-                payload=encode(cmd),
-                encoding=zenoh.Encoding.APPLICATION_JSON,
-                timeout=self.command_timeout_s,
-                congestion_control=QOS_COMMAND.congestion_control,
-                priority=QOS_COMMAND.priority,
-            )
-            outcome = await asyncio.wait_for(done, self.command_timeout_s + 1.0)
-        except TimeoutError:
-            raise CommandTimeout(
-                vehicle_id, name, f"no reply within {self.command_timeout_s:g} s"
-            ) from None
-        except zenoh.ZError as e:
-            raise CommandError(vehicle_id, name, f"bus error: {e}") from None
-        if isinstance(outcome, CommandResult):
-            return _raise_for(vehicle_id, name, outcome)
-        elapsed = self.monotonic() - started
-        if outcome == "done" or outcome == "error:Timeout":
-            if elapsed >= 0.95 * self.command_timeout_s:
-                raise CommandTimeout(
-                    vehicle_id, name, f"no reply within {self.command_timeout_s:g} s"
-                )
-            raise CommandError(
-                vehicle_id,
-                name,
-                "no reply: no link bridge serves this vehicle (or access control denied the query)",
-            )
-        raise CommandError(vehicle_id, name, outcome.removeprefix("error:"))
-
-
-def _raise_for(vehicle_id: str, name: str, r: CommandResult) -> CommandResult:
-    if r.status is CommandStatus.OK:
-        return r
-    if r.status is CommandStatus.TIMEOUT:
-        raise CommandTimeout(vehicle_id, name, r.detail or "timeout")
-    if r.status is CommandStatus.REJECTED:
-        raise CommandError(vehicle_id, name, f"rejected: {r.detail}")
-    raise CommandError(vehicle_id, name, r.detail or "error")
+def _dropped(vid: str, source: str, seq: int, verdict: StateVerdict, bound: str | None) -> str:
+    """Why a state was not believed, in words (the log line of a rejected state)."""
+    if verdict is StateVerdict.SEQ_REPLAY and source == bound:
+        why = "older than the newest state believed (a late copy, or a replay)"
+    elif verdict is StateVerdict.SEQ_JUMP and source == bound:
+        why = "too far ahead of the newest state believed"
+    else:
+        why = f"{vid} is served by {bound!r}"
+    return f"state from {source!r} seq {seq} dropped: {why}"

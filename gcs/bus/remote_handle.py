@@ -10,6 +10,7 @@ import numpy as np
 import zenoh
 
 from gcs.bus.batch import setpoint_of
+from gcs.bus.batch_columns import F_CONNECTED, MAX_SPEED_MS, StateColumns
 from gcs.bus.schema import CommandName, VehicleState, encode
 from links.base import CommandError, VehicleHandle, VehicleTelemetry
 
@@ -25,8 +26,14 @@ class BusVehicleHandle(VehicleHandle):
     def __init__(self, fleet: BusFleet, vehicle_id: str) -> None:
         self.vehicle_id = vehicle_id
         self._fleet = fleet
-        # Written by zenoh threads, read anywhere: single reference assignments.
-        self._state: VehicleState | None = None
+        # Written by zenoh threads and the loop, read anywhere: single reference assignments.
+        # The newest state is kept as its batch row and built only when asked for (`state`).
+        self._state_obj: VehicleState | None = None
+        self._row: tuple[StateColumns, int] | None = None
+        self._has_state = False
+        self._seq: int | None = None  # of the newest state
+        self._stamp_s: float | None = None
+        self._link_connected = True  # the newest state's `connected`
         self._telemetry: VehicleTelemetry | None = None
         self._alive_tokens = 0
         self._setpoint_seq = 0
@@ -41,6 +48,26 @@ class BusVehicleHandle(VehicleHandle):
     def state(self) -> VehicleState | None:
         """The newest state message as received (with ``seq``, ``sent_s``, ``connected``)."""
         return self._state
+
+    @property
+    def _state(self) -> VehicleState | None:
+        s, row = self._state_obj, self._row
+        if s is None and row is not None:
+            s = self._state_obj = row[0].state(row[1])
+        return s
+
+    @_state.setter
+    def _state(self, s: VehicleState | None) -> None:
+        self._state_obj, self._row, self._has_state = s, None, s is not None
+        self._seq, self._stamp_s = getattr(s, "seq", None), getattr(s, "stamp_s", None)
+        self._link_connected = bool(getattr(s, "connected", True))
+
+    def _set_row(self, c: StateColumns, i: int, t: VehicleTelemetry) -> None:
+        """Row ``i`` of a state batch is the newest state, ``t`` its telemetry."""
+        self._state_obj, self._row, self._has_state = None, (c, i), True
+        self._seq, self._stamp_s = c.seq[i], c.stamp_s[i]
+        self._link_connected = bool(c.flags[i] & F_CONNECTED)
+        self._telemetry = t
 
     def telemetry_age(self, now_s: float | None = None) -> float | None:
         """Age of the newest telemetry, s (fleet monotonic clock), None before any."""
@@ -77,8 +104,8 @@ class BusVehicleHandle(VehicleHandle):
         return "; ".join(missing)
 
     def connected(self) -> bool:
-        t, s = self._telemetry, self._state
-        if not self.alive or t is None or s is None:
+        t = self._telemetry
+        if not self.alive or t is None or not self._has_state:
             return False
         fleet = self._fleet
         now = fleet.monotonic()
@@ -96,9 +123,14 @@ class BusVehicleHandle(VehicleHandle):
             fleet.counters.count_drop("not_started")
             return
         try:
-            s = self._state
-            sp = setpoint_of(self.vehicle_id, self._setpoint_seq, velocity_enu, fleet.wall(),
-                             None if s is None else s.seq, None if s is None else s.stamp_s)
+            a = velocity_enu
+            if type(a) is not np.ndarray or a.shape != (3,):
+                a = np.asarray(a, dtype=float).reshape(3)
+            x, y, z = a.tolist()
+            x, y, z = float(x), float(y), float(z)
+            b = MAX_SPEED_MS
+            if not (-b <= x <= b and -b <= y <= b and -b <= z <= b):  # False for NaN too
+                raise ValueError(f"velocity {velocity_enu!r} is non-finite or beyond {b:g}")
         except Exception as e:  # NaN, wrong shape, absurd speed
             fleet.counters.count_drop("invalid_setpoint")
             fleet.log.warning(
@@ -108,9 +140,16 @@ class BusVehicleHandle(VehicleHandle):
                 str(e)[:200],
             )
             return
-        self._setpoint_seq += 1
-        link = self.link
-        if link is not None and fleet.buffer(link, sp):
+        seq = self._setpoint_seq
+        self._setpoint_seq = seq + 1
+        link, state_seq, stamp = self.link, self._seq, self._stamp_s
+        if link is not None and not fleet._closed and fleet._outbox.add(
+                link, self.vehicle_id, (seq, x, y, z, fleet.wall(), state_seq, stamp)):
+            return
+        try:
+            sp = setpoint_of(self.vehicle_id, seq, (x, y, z), fleet.wall(), state_seq, stamp)
+        except Exception:  # the values were checked above
+            fleet.counters.count_drop("invalid_setpoint")
             return
         try:
             pub.put(encode(sp))

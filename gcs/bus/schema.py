@@ -424,7 +424,7 @@ class SwarmStatus(BusMessage):
             lowest_obstacle_distance_m=_metres(status.lowest_obstacle_distance_m),
             wall_distance_m=_metres(status.wall_distance_m),
             lowest_wall_distance_m=_metres(status.lowest_wall_distance_m),
-            slots={k: (float(v[0]), float(v[1]), float(v[2])) for k, v in status.slots.items()},
+            slots=dict(status.slots),  # (x, y, z) each, checked as Position by the model
             vehicles_connected=tuple(status.connected),
             vehicles_active=tuple(status.active),
             vehicles_lost=tuple(status.lost),

@@ -37,6 +37,7 @@ from __future__ import annotations
 import enum
 import math
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 __all__ = ["Conflict", "StateStreams", "StateVerdict", "TrustSettings"]
@@ -141,34 +142,64 @@ class StateStreams:
         :attr:`StateVerdict.DUPLICATE`: the caller ignores it. Anything else out of sequence
         is dropped and counted as before."""
         with self._lock:
-            st = self._streams.setdefault(vehicle_id, _Stream())
-            if (stamp_s is not None and st.source == source
-                    and st.recent.get(seq) == stamp_s):
-                return StateVerdict.DUPLICATE
-            verdict = self._verdict(st, source, seq, now_s)
-            if verdict is StateVerdict.ACCEPT:
-                fresh = st.source != source or now_s - st.arrival_s > self.stale_after_s
-                if st.source != source:
-                    st.recent.clear()
-                st.source, st.seq, st.arrival_s = source, seq, now_s
-                if stamp_s is not None:
-                    st.recent[seq] = stamp_s
-                    if len(st.recent) > _RECENT:
-                        del st.recent[next(iter(st.recent))]
-                if connected:
-                    st.down_since_s = None
-                elif fresh:
-                    # The first state of a binding: nothing for it to contradict, so believed
-                    # at once (e.g. a vehicle heard again before its link calls it back).
-                    st.down_since_s = -math.inf
-                elif st.down_since_s is None:
-                    st.down_since_s = now_s
-                return verdict
-            st.dropped += 1
-            st.total_dropped[verdict] = st.total_dropped.get(verdict, 0) + 1
-            st.last_reason, st.last_source = verdict, source
-            st.contested_until_s = now_s + self.settings.contest_window_s
+            return self._judge(vehicle_id, source, seq, connected, now_s, stamp_s)
+
+    def judge_batch(
+        self,
+        vehicle_ids: Sequence[str],
+        source: str,
+        seqs: Sequence[int],
+        connected: Sequence[bool],
+        now_s: float,
+        stamps: Sequence[float],
+    ) -> tuple[list[StateVerdict], list[Conflict]]:
+        """:meth:`judge` of every state of one batch from ``source`` (row by row, the same
+        rules), then :meth:`report_due` of each vehicle whose state was not a duplicate; one
+        lock for all. Returns the verdicts (in row order) and the reports due."""
+        verdicts: list[StateVerdict] = []
+        due: list[Conflict] = []
+        dup = StateVerdict.DUPLICATE
+        with self._lock:
+            judge, streams = self._judge, self._streams
+            for vid, seq, conn, stamp in zip(vehicle_ids, seqs, connected, stamps, strict=True):
+                v = judge(vid, source, seq, conn, now_s, stamp)
+                verdicts.append(v)
+                if v is not dup and streams[vid].dropped:
+                    c = self._report_due(vid, now_s)
+                    if c is not None:
+                        due.append(c)
+        return verdicts, due
+
+    def _judge(self, vehicle_id: str, source: str, seq: int, connected: bool, now_s: float,
+               stamp_s: float | None) -> StateVerdict:
+        st = self._streams.setdefault(vehicle_id, _Stream())
+        if (stamp_s is not None and st.source == source
+                and st.recent.get(seq) == stamp_s):
+            return StateVerdict.DUPLICATE
+        verdict = self._verdict(st, source, seq, now_s)
+        if verdict is StateVerdict.ACCEPT:
+            fresh = st.source != source or now_s - st.arrival_s > self.stale_after_s
+            if st.source != source:
+                st.recent.clear()
+            st.source, st.seq, st.arrival_s = source, seq, now_s
+            if stamp_s is not None:
+                st.recent[seq] = stamp_s
+                if len(st.recent) > _RECENT:
+                    del st.recent[next(iter(st.recent))]
+            if connected:
+                st.down_since_s = None
+            elif fresh:
+                # The first state of a binding: nothing for it to contradict, so believed
+                # at once (e.g. a vehicle heard again before its link calls it back).
+                st.down_since_s = -math.inf
+            elif st.down_since_s is None:
+                st.down_since_s = now_s
             return verdict
+        st.dropped += 1
+        st.total_dropped[verdict] = st.total_dropped.get(verdict, 0) + 1
+        st.last_reason, st.last_source = verdict, source
+        st.contested_until_s = now_s + self.settings.contest_window_s
+        return verdict
 
     def _verdict(self, st: _Stream, source: str, seq: int, now_s: float) -> StateVerdict:
         elapsed = now_s - st.arrival_s
@@ -218,11 +249,14 @@ class StateStreams:
         """A conflict report for ``vehicle_id`` if states were dropped since the last one and
         the last one is at least ``report_every_s`` old (it then counts as made)."""
         with self._lock:
-            st = self._streams.get(vehicle_id)
-            if st is None or st.dropped == 0:
-                return None
-            if now_s - st.reported_s < self.settings.report_every_s:
-                return None
-            c = Conflict(vehicle_id, st.last_reason, st.last_source, st.source or "", st.dropped)
-            st.dropped, st.reported_s = 0, now_s
-            return c
+            return self._report_due(vehicle_id, now_s)
+
+    def _report_due(self, vehicle_id: str, now_s: float) -> Conflict | None:
+        st = self._streams.get(vehicle_id)
+        if st is None or st.dropped == 0:
+            return None
+        if now_s - st.reported_s < self.settings.report_every_s:
+            return None
+        c = Conflict(vehicle_id, st.last_reason, st.last_source, st.source or "", st.dropped)
+        st.dropped, st.reported_s = 0, now_s
+        return c

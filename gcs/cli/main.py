@@ -20,6 +20,7 @@ import sys
 from collections.abc import Sequence
 
 from gcs.cli import service_commands
+from gcs.cli.blas import single_threaded_blas
 from gcs.cli.common import ExitCode, SubcommandParser, UserError
 from gcs.cli.outputs import prepare_outputs
 
@@ -157,6 +158,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default: the process's arguments), run the subcommand, return its exit
     status."""
+    single_threaded_blas()  # before any subcommand imports numpy
     try:
         parser = _parser()
         args = parser.parse_args(argv)

@@ -271,6 +271,7 @@ class SwarmEstimator:
         else:
             self._tracks = _FilterpyTracks(self.settings)
         self._rows: dict[str, int] = {}
+        self._ids: list[str | None] = []  # row -> vehicle id (None: a free row)
         self._free: list[int] = []
         self._pending: list[tuple[int, object, object, object, object]] = []
         self._flush_at = 1024
@@ -295,9 +296,33 @@ class SwarmEstimator:
             if len(self._pending) >= self._flush_at:
                 self.flush()
 
+    def ingest_all(self, samples: Sequence[VehicleTelemetry]) -> None:
+        """:meth:`ingest` each of ``samples`` in order (one control step's telemetry)."""
+        if not self.settings.enabled:
+            for t in samples:
+                self.ingest(t)
+            return
+        pending, get = self._pending, self._rows.get
+        for t in samples:
+            position = t.position
+            if position is None:
+                self.no_position += 1
+                continue
+            row = get(t.vehicle_id)
+            if row is None:
+                row = self._new_row(t.vehicle_id)
+            pending.append((row, t.stamp_s, position, t.velocity, t.received_s))
+            if len(pending) >= self._flush_at:
+                self.flush()
+                pending = self._pending
+
     def _new_row(self, vid: str) -> int:
         row = self._free.pop() if self._free else self._tracks.add()
         self._rows[vid] = row
+        if row == len(self._ids):
+            self._ids.append(vid)
+        else:
+            self._ids[row] = vid
         self._flush_at = 1024 + 8 * len(self._rows)
         return row
 
@@ -321,6 +346,8 @@ class SwarmEstimator:
         # cases, no velocity and every arrival time, stay cheap.
         if all(map(operator.is_, velocities, itertools.repeat(None))):
             has_v, vel = np.zeros(m, dtype=bool), None
+        elif not any(map(operator.is_, velocities, itertools.repeat(None))):
+            has_v, vel = np.ones(m, dtype=bool), _vectors(velocities)  # every one has it
         else:
             has_v = np.array([v is not None for v in velocities], dtype=bool)
             vel = _vectors([(0.0, 0.0, 0.0) if v is None else v for v in velocities])
@@ -394,11 +421,15 @@ class SwarmEstimator:
                     del self._raw[vid]
             return sorted(self._raw_ended)
         self.flush()
-        ids = list(self._rows)
-        rows = np.array([self._rows[i] for i in ids], dtype=np.intp)
-        self._tracks.end(rows[self._tracks.stale(now_s)[rows]] if ids else rows)
-        states = self._tracks.states(rows)
-        return sorted(i for i, st in zip(ids, states, strict=True) if st == TrackState.ENDED)
+        if not self._ids:
+            return []
+        # Whole-array work over the rows, then Python only for the ended ones (free rows are
+        # empty tracks, never ended).
+        stale = np.flatnonzero(self._tracks.stale(now_s))
+        self._tracks.end(stale)
+        ended = stale[self._tracks.states(stale) == int(TrackState.ENDED)]
+        return sorted(vid for vid in map(self._ids.__getitem__, ended.tolist())
+                      if vid is not None)
 
     def forget(self, vehicle_id: str) -> None:
         """Drop a vehicle's track (ended or not); its next sample starts a new one."""
@@ -408,6 +439,7 @@ class SwarmEstimator:
         row = self._rows.pop(vehicle_id, None)
         if row is not None:
             self._tracks.reset_row(row)
+            self._ids[row] = None
             self._free.append(row)
 
     @property

@@ -64,31 +64,35 @@ class HandleFeed:
         self._handles = handles
         self._seen: dict[str, tuple[float, float]] = {}
         self._drained_at: float | None = None
+        self._received: dict[str, float] = {}  # each one's newest sample at the last drain
 
     def drain(self, now: float) -> list[VehicleTelemetry]:
         self._drained_at = now
         out = []
+        seen, received = self._seen, self._received
         for vid, h in self._handles.items():
             tel = h.telemetry()
-            if tel is None or tel.position is None:
+            if tel is None:
+                received.pop(vid, None)
+                continue
+            received[vid] = tel.received_s
+            if tel.position is None:
                 continue
             key = (tel.stamp_s, tel.received_s)
-            if self._seen.get(vid) != key:
-                self._seen[vid] = key
+            if seen.get(vid) != key:
+                seen[vid] = key
                 out.append(tel)
         return out
 
     def ages(self, ids: Sequence[str]) -> list[float | None]:
         """Each vehicle's telemetry age at the last :meth:`drain`, s (its ``now`` minus the
-        newest sample's ``received_s``, the same clock in the service and in fast time); None
-        for a vehicle never heard."""
+        newest sample's ``received_s`` then, the same clock in the service and in fast time);
+        None for a vehicle never heard."""
         now = self._drained_at
-        out: list[float | None] = []
-        for vid in ids:
-            h = self._handles.get(vid)
-            tel = None if h is None else h.telemetry()
-            out.append(None if tel is None or now is None else max(0.0, now - tel.received_s))
-        return out
+        if now is None:
+            return [None] * len(ids)
+        got = self._received.get
+        return [None if (r := got(vid)) is None else max(0.0, now - r) for vid in ids]
 
 
 @dataclass(frozen=True)
@@ -140,8 +144,11 @@ class BeliefObserver:
     def record(self, t: float, tracker: MissionTracker, ids: Sequence[str],
                believed: np.ndarray, plan: PlanStep | None) -> Observation:
         known = ~np.isnan(believed).any(axis=1)
-        q = believed[known]
-        kept = tuple(v for v, k in zip(ids, known, strict=True) if k)
+        if known.all():
+            q, kept = believed.copy(), tuple(ids)  # a copy, as the indexing below makes
+        else:
+            q = believed[known]
+            kept = tuple(v for v, k in zip(ids, known, strict=True) if k)
         if plan is not None and len(plan.obstacle_distance) == len(q):
             d_o, d_w = plan.obstacle_distance, plan.wall_distance
         else:

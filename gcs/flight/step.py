@@ -102,6 +102,10 @@ class ControlStep:
             for vid in {tel.vehicle_id for tel in samples}:
                 self.estimator.forget(vid)
         self._last_ingest = now
+        ingest_all = getattr(self.estimator, "ingest_all", None)  # one call for the step
+        if ingest_all is not None:
+            ingest_all(samples)
+            return
         for tel in samples:
             self.estimator.ingest(tel)
 
@@ -133,7 +137,8 @@ class ControlStep:
         step = self._plan(q, goal, known, extra_obstacles)
         if self.safety_filter is not None:
             v = self._velocities(belief, everyone)
-            res = self.safety_filter.filter(now, known, q, v, step.velocity, extra_obstacles)
+            res = self.safety_filter.filter(now, known, q, v, step.velocity, extra_obstacles,
+                                            ages=self._ages(known))
             step = dataclasses.replace(step, velocity=res.velocity, nominal=step.velocity,
                                        safety=res.report)
         if everyone:
@@ -155,9 +160,25 @@ class ControlStep:
         res = self.safety_filter.filter(now, [v for v, k in zip(belief.ids, ok, strict=True)
                                               if k],
                                         belief.positions[ok], self._velocities(belief, False),
-                                        commands[ok], extra_obstacles, floor=floor)
+                                        commands[ok], extra_obstacles, floor=floor,
+                                        ages=self._ages([v for v, k in zip(belief.ids, ok,
+                                                                           strict=True) if k]))
         commands[ok] = res.velocity
         return commands, res.report
+
+    def sent(self, delay_s: float) -> None:
+        """The step's set points went out ``delay_s`` (s) after the step's time: the safety
+        filter allows for it as part of their latency (the planner's own share, measured)."""
+        if self.safety_filter is not None:
+            self.safety_filter.timing.sent(delay_s)
+
+    def _ages(self, ids: Sequence[str]) -> np.ndarray | None:
+        """Each vehicle's telemetry age now, (N,) s (NaN: never heard), when the feed knows
+        them (the safety filter allows for the error of predicting that far)."""
+        ages = getattr(self.feed, "ages", None)
+        if ages is None:
+            return None
+        return np.array([math.nan if a is None else a for a in ages(ids)], dtype=float)
 
     @staticmethod
     def _velocities(belief: Belief, everyone: bool) -> np.ndarray:

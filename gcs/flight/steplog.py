@@ -16,6 +16,10 @@ language can read it. Record fields (units: s, m, m/s; world ENU):
   ...] (parallel to "ids": each vehicle's newest telemetry's age when the step ingested it;
   null: never heard; live runs, since issue 13)}``
 - event: ``{"type": "event", "t": s, "event": str, "detail": str}``
+
+Numbers are rounded to 5 decimals, non-finite ones are null; the per-vehicle arrays
+(positions, velocities, telemetry ages) are printed with a fixed format (``1.50000``), the same
+values as before issue 13 with trailing zeros.
 """
 
 from __future__ import annotations
@@ -55,8 +59,31 @@ def _num(x: float) -> float | None:
     return round(x, 5) if math.isfinite(x) else None
 
 
-def _rows(a: np.ndarray) -> list[list[float | None]]:
-    return [[_num(v) for v in row] for row in np.asarray(a, dtype=float)]
+_TEMPLATES: dict[tuple[int, ...], str] = {}
+
+
+def _floats_json(values: Any) -> str:
+    """``values`` (an (N,) or (N, 3) array) as JSON text: numbers to 5 decimals, null for the
+    non-finite ones. The same numbers as ``round(x, 5)`` (both correctly rounded), printed with
+    one C format per step instead of a Python call per element (N = 1000: 6000 numbers a step).
+    """
+    a = np.asarray(values, dtype=float)
+    finite = np.isfinite(a)
+    if not finite.all():
+        out = np.round(a, 5).astype(object)
+        out[~finite] = None
+        return json.dumps(out.tolist(), separators=(",", ":"))
+    fmt = _TEMPLATES.get(a.shape)
+    if fmt is None:
+        if a.ndim == 1:
+            fmt = "[" + ",".join(["%.5f"] * a.shape[0]) + "]"
+        else:
+            row = "[" + ",".join(["%.5f"] * a.shape[1]) + "]"
+            fmt = "[" + ",".join([row] * a.shape[0]) + "]"
+        if len(_TEMPLATES) > 64:  # one or two swarm sizes per run; a bound all the same
+            _TEMPLATES.clear()
+        _TEMPLATES[a.shape] = fmt
+    return fmt % tuple(a.ravel().tolist())
 
 
 class StepLogWriter:
@@ -87,25 +114,35 @@ class StepLogWriter:
         safety: dict[str, Any] | None = None,
         telemetry_age: Sequence[float | None] | None = None,
     ) -> None:
-        rec = {
+        if self._f is None:
+            return
+        head = {
             "type": "step",
             "t": _num(t),
             "phase": phase,
             "goal_index": goal_index,
             "goal": None if goal is None else [_num(v) for v in goal],
             "ids": list(ids),
-            "positions": _rows(positions),
-            "velocities": _rows(velocities),
-            "assign": None if assign is None else [int(a) for a in assign],
+        }
+        tail: dict[str, Any] = {
+            "assign": None if assign is None else np.asarray(assign, dtype=int).tolist(),
             "formation_error": _num(formation_error),
             "min_separation": _num(min_separation),
             "min_obstacle_distance": _num(min_obstacle_distance),
         }
         if safety is not None:
-            rec["safety"] = safety
+            tail["safety"] = safety
+        # The per-vehicle arrays are printed apart (see _floats_json), the record's fields
+        # in the same order as ever.
+        parts = [json.dumps(head, separators=(",", ":"))[:-1],
+                 ',"positions":', _floats_json(np.asarray(positions, float).reshape(-1, 3)),
+                 ',"velocities":', _floats_json(np.asarray(velocities, float).reshape(-1, 3)),
+                 ",", json.dumps(tail, separators=(",", ":"))[1:-1]]
         if telemetry_age is not None:
-            rec["telemetry_age"] = [None if a is None else _num(a) for a in telemetry_age]
-        self._write(rec)
+            ages = [math.nan if a is None else a for a in telemetry_age]
+            parts += [',"telemetry_age":', _floats_json(np.asarray(ages, float).reshape(-1))]
+        parts.append("}\n")
+        self._f.write("".join(parts))
 
     def event(self, t: float, event: str, detail: str = "") -> None:
         self._write({"type": "event", "t": _num(t), "event": event, "detail": detail})

@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import math
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -32,6 +33,7 @@ from gcs.estimation import SwarmEstimator
 from gcs.flight.landing import LandingMixin, MissionAborted
 from gcs.flight.preflight import preflight_problems
 from gcs.flight.requests import OperatorRequests
+from gcs.flight.roster import Connectivity, allocation_of, slots_of
 from gcs.flight.sensing import (
     BeliefObserver,
     Estimator,
@@ -70,6 +72,7 @@ LOST_RADIUS_M = 0.15  # a lost vehicle, as an obstacle: about a Crazyflie's size
 LOST_INFLUENCE_M = 0.6  # its d_0
 TAKEOFF_HOP_M = 0.3  # m: how high the autopilots take off before the filtered climb
 CLIMB_SPEED = 0.4  # m/s: the filtered climb
+TIMING_NOTE_S = 5.0  # s: at most one "timing:" event this often
 VERTICAL_GAIN = 2.0  # 1/s: vertical speed per metre from the target height
 
 
@@ -87,12 +90,15 @@ class FlightRules:
         judge_final_states: a run whose vehicles did not all end landed and disarmed (one lost
             in the air, still armed) is not completed (live: ``gcs start``); fast time takes a
             removed vehicle out of its world, so nothing is left flying there.
+        max_concurrent_commands: at most this many vehicles' commands (arm, take-off, ...) in
+            flight at once; a thousand at once fill the links' UDP queues and time out.
     """
 
     takeoff_tolerance_m: float = 0.15
     offloop_allocation: bool = True
     status_period_s: float = 0.0
     judge_final_states: bool = False
+    max_concurrent_commands: int = 100
 
 
 StatusListener = Callable[[MissionStatus], None]
@@ -151,11 +157,13 @@ class Supervisor(LandingMixin):
         self._airborne: set[str] = set()
         self._velocity_control = False  # the vehicles follow our set points (not take-off)
         self._fallback: set[str] = set()  # vehicles the safety filter flew on its fallback
+        self._timing_told = -math.inf  # when the last timing note was told
         self._breach_told = False
         self.requests = requests or OperatorRequests(mission)
         self.requests.attach(self.tracker)  # live goals: checked from the swarm, summarised
         self._t0: float | None = None
         self._last_status: float | None = None
+        self._links = Connectivity(self.handles, 0.5 * self.period)  # within one step
         self._tasks: set[asyncio.Future[None]] = set()
 
     @property
@@ -205,8 +213,8 @@ class Supervisor(LandingMixin):
             return  # every caller passes all it knows, so the next one is complete
         self.status = dataclasses.replace(
             self.status, **changes,
-            connected=tuple(v for v, h in self.handles.items() if h.connected()),
-            active=tuple(self.active), lost=tuple(sorted(self.lost)))
+            connected=self._links.connected(now), active=tuple(self.active),
+            lost=tuple(sorted(self.lost)))
         self._last_status = now
         if self._on_status:
             self._on_status(self.status)
@@ -216,9 +224,16 @@ class Supervisor(LandingMixin):
 
     async def _all(self, what: str, ids: list[str],
                    call: Callable[[VehicleHandle], Awaitable[None]]) -> dict[str, Exception]:
-        """Run one command on several vehicles at once; returns the failures by vehicle."""
-        results = await asyncio.gather(*(call(self.handles[v]) for v in ids),
-                                       return_exceptions=True)
+        """Run one command on several vehicles at once (at most
+        ``rules.max_concurrent_commands`` in flight); returns the failures by vehicle."""
+        ids = list(ids)  # the caller's list (self.active) may change while they run
+        gate = asyncio.Semaphore(max(1, self.rules.max_concurrent_commands))
+
+        async def gated(vid: str) -> None:
+            async with gate:
+                await call(self.handles[vid])
+
+        results = await asyncio.gather(*(gated(v) for v in ids), return_exceptions=True)
         failures = {}
         for vid, r in zip(ids, results, strict=True):
             if isinstance(r, BaseException):
@@ -343,8 +358,20 @@ class Supervisor(LandingMixin):
             raise MissionAborted("takeoff refused by " + "; ".join(
                 f"{v} ({e})" for v, e in failed.items()))
         await self._climb(floor + hop)
-        failed = await self._all("velocity control", self.active,
-                                 lambda h: h.start_velocity_control())
+        # The vehicles that switch first hover at the hop's height on set points while the
+        # others switch: a thousand take seconds, and an autopilot in OFFBOARD (GUIDED) that
+        # gets no set point fails safe within about a second.
+        switching = asyncio.ensure_future(self._all("velocity control", self.active,
+                                                    lambda h: h.start_velocity_control()))
+        try:
+            # A small swarm (and fast time) switches within a period, with no step between.
+            await asyncio.wait({switching}, timeout=self.period)
+            await self._filtered_vertical(Phase.TAKEOFF, floor + hop, CLIMB_SPEED, math.inf,
+                                          until=switching.done)
+        finally:
+            if not switching.done():
+                switching.cancel()
+        failed = switching.result()
         if failed:
             raise MissionAborted("velocity control refused by " + "; ".join(
                 f"{v} ({e})" for v, e in failed.items()))
@@ -378,13 +405,13 @@ class Supervisor(LandingMixin):
             self._publish(force=False)
 
     def _check_losses(self, now: float) -> None:
-        ended = set(self.estimator.ended(now))
-        for vid in list(self.active):
-            if not self.handles[vid].connected() or vid in ended:
-                self.active.remove(vid)
-                self.lost.add(vid)
-                self.tracker.vehicles_lost.append(vid)
-                self._event(MissionEvent.VEHICLE_LOST, "left the formation", vid)
+        gone = self._links.sweep(self.clock.now()).union(self.estimator.ended(now))
+        left = [vid for vid in self.active if vid in gone] if gone else []
+        self.active[:] = [vid for vid in self.active if vid not in gone] if left else self.active
+        for vid in left:
+            self.lost.add(vid)
+            self.tracker.vehicles_lost.append(vid)
+            self._event(MissionEvent.VEHICLE_LOST, "left the formation", vid)
         for vid in sorted(self.lost):
             h = self.handles[vid]
             tel = h.telemetry()
@@ -445,6 +472,7 @@ class Supervisor(LandingMixin):
             commands, plan = self.control.plan(now, belief, goal, self._lost_obstacles())
             for vid, u in zip(belief.ids, commands, strict=True):
                 self.handles[vid].set_velocity(u)
+            self.control.sent(self.clock.now() - now)
             obs = self.control.observe(self._t(), Phase.GOALS.value, goal, belief, commands, plan)
             self._safety_events(plan.safety if plan is not None else None)
             if self.tracker.check_arrival(self.control.decision_positions(belief)):
@@ -465,6 +493,12 @@ class Supervisor(LandingMixin):
                 self._event(MissionEvent.SAFETY_FALLBACK, "safety constraints cannot all be met:"
                             " flying out of them", vid)
             self._fallback = now
+            # The measured timing is beyond what the filter covers (slowed): one line per
+            # spell of TIMING_NOTE_S, not one per step.
+            t = self.clock.now()
+            if report.timing and t - self._timing_told >= TIMING_NOTE_S:
+                self._timing_told = t
+                self._event(MissionEvent.SAFETY_FALLBACK, f"timing: {report.timing}")
         breach = self.tracker.first_violation
         if breach is not None and not self._breach_told:
             self._breach_told = True
@@ -476,6 +510,7 @@ class Supervisor(LandingMixin):
         # position with it (the last goal's stays shown once there is none).
         upcoming = self.tracker.current_goal
         shown = goal if upcoming is None else upcoming
+        known = belief.ids if bool(belief.valid.all()) else belief.known_ids
         self._publish(
             force=False, goal_index=self.tracker.goal_index,
             goal_source=self.tracker.goal_source,
@@ -487,23 +522,24 @@ class Supervisor(LandingMixin):
             lowest_obstacle_distance_m=_finite(self.tracker.min_obstacle_distance),
             wall_distance_m=None if plan is None else _least(plan.wall_distance),
             lowest_wall_distance_m=_finite(self.tracker.min_wall_distance),
-            allocation={} if plan is None else dict(zip(
-                belief.known_ids, (int(a) for a in plan.assign), strict=True)),
-            slots={} if plan is None else {
-                vid: (round(float(p[0]), 3), round(float(p[1]), 3), round(float(p[2]), 3))
-                for vid, p in zip(belief.known_ids, plan.slots, strict=True)})
+            allocation={} if plan is None else allocation_of(known, plan.assign),
+            slots={} if plan is None else slots_of(known, plan.slots))
 
     async def _filtered_vertical(self, phase: Phase, target: float, speed: float,
-                                 deadline: float, floor: bool = True) -> bool:
+                                 deadline: float, floor: bool = True,
+                                 until: Callable[[], bool] | None = None) -> bool:
         """Fly every active vehicle up or down to ``target`` (m, world z) at up to ``speed``
         (m/s) under the safety filter, braking horizontally (away from the obstacles and each
-        other), until all are within the take-off tolerance of it. False if ``deadline`` (s,
-        clock) came first. ``floor`` False leaves the floor out of the filter (landing)."""
+        other), until all are within the take-off tolerance of it (or, given ``until``, until
+        it holds). False if ``deadline`` (s, clock) came first. ``floor`` False leaves the
+        floor out of the filter (landing)."""
         tol = self.rules.takeoff_tolerance_m
         async for now in self._ticks():
+            if until is not None and until():
+                return True
             belief = self._sense(now)
             z = self.control.decision_positions(belief)[:, 2]
-            if np.all(np.abs(z - target) < tol):
+            if until is None and np.all(np.abs(z - target) < tol):
                 return True
             if now > deadline:
                 return False
@@ -514,6 +550,7 @@ class Supervisor(LandingMixin):
                                                  floor=floor)
             for vid, u in zip(belief.ids, commands, strict=True):
                 self.handles[vid].set_velocity(u)
+            self.control.sent(self.clock.now() - now)
             self.control.observe(self._t(), phase.value, None, belief, commands, None, report)
             self._safety_events(report)
             self._publish(force=False)

@@ -51,12 +51,43 @@ def cost_matrix(positions: np.ndarray, slots: np.ndarray, barycenter: np.ndarray
     """Eq. (3) cost ``M_ij = ||q_i - (q^f_j + B)||^2``, (N, N) m^2.
 
     ``positions``: (N, 3) m, ENU; ``slots``: (N, 3) m, centred; ``barycenter``: (3,) m.
-    Computed as ``|p|^2 + |f|^2 - 2 p.f`` (one matrix product) with ``p = q - B``.
+    Computed as ``|p|^2 + |f|^2 - 2 p.f`` with ``p = q - B``: from ``FAST_MIN_N`` vehicles in
+    one compiled pass over the matrix (numpy's five passes over 8 MB take 15-20 ms at N = 1000,
+    every step, in the allocation's worker thread), below with one matrix product (the same
+    numbers to rounding: the product's fused multiply-adds differ in the last bit).
     """
     p = positions - barycenter
-    m = (p * p).sum(1)[:, None] + (slots * slots).sum(1)[None, :] - 2.0 * (p @ slots.T)
+    pp, ff = (p * p).sum(1), (slots * slots).sum(1)
+    kernel = _cost_kernel() if len(p) >= FAST_MIN_N else None
+    if kernel is not None:
+        m = np.empty((len(p), len(slots)))
+        kernel(np.ascontiguousarray(p, dtype=np.float64), pp,
+               np.ascontiguousarray(slots, dtype=np.float64), ff, m)
+        return m
+    m = pp[:, None] + ff[None, :] - 2.0 * (p @ slots.T)
     np.maximum(m, 0.0, out=m)
     return m
+
+
+def _cost_into(p: np.ndarray, pp: np.ndarray, slots: np.ndarray, ff: np.ndarray,
+               out: np.ndarray) -> None:
+    """``out[i, j] = max(pp[i] + ff[j] - 2 p_i.f_j, 0)``: :func:`cost_matrix` in one pass."""
+    n, m = out.shape
+    for i in range(n):
+        p0, p1, p2, a = p[i, 0], p[i, 1], p[i, 2], pp[i]
+        for j in range(m):
+            c = (a + ff[j]) - 2.0 * (p0 * slots[j, 0] + p1 * slots[j, 1] + p2 * slots[j, 2])
+            out[i, j] = 0.0 if c < 0.0 else c  # NaN stays NaN, as numpy's maximum
+
+
+@functools.lru_cache(maxsize=1)
+def _cost_kernel() -> object | None:
+    """:func:`_cost_into` compiled by numba (None without numba: numpy then)."""
+    try:
+        import numba  # on first use: needed (and compiled) only from FAST_MIN_N vehicles on
+    except ImportError:
+        return None
+    return numba.njit(cache=True, nogil=True)(_cost_into)
 
 
 def assignment_cost(cost: np.ndarray, assign: np.ndarray) -> float:
@@ -275,6 +306,7 @@ def warm_up() -> bool:
         return False
     rng = np.random.default_rng(0)
     _solve_fast(rng.uniform(0.0, 1.0, (8, 8)), kernels, np.arange(8), np.zeros(8))
+    cost_matrix(rng.uniform(0.0, 1.0, (FAST_MIN_N, 3)), np.zeros((FAST_MIN_N, 3)), np.zeros(3))
     return True
 
 

@@ -55,6 +55,10 @@ class BrakingModel:
     period_s: float
     latency_s: float = 0.0
     horizon_s: float = 1.2
+    # How long this step's set point is held before the next one replaces it, s (None: one
+    # period). Only ``g`` depends on it: the filter takes the shortest and the longest hold it
+    # allows for from two models (gcs.formation.safety).
+    hold_s: float | None = None
     times: np.ndarray = field(init=False, repr=False)  # (K,) s; the last is inf (at rest)
     g: np.ndarray = field(init=False, repr=False)  # (K,) s: from this step's set point
     step_matrix: np.ndarray = field(init=False, repr=False)  # (3, 3 + M + 1) one period ahead
@@ -62,6 +66,11 @@ class BrakingModel:
     _coefficients: np.ndarray = field(init=False, repr=False)
     check_step_s: float = field(init=False, repr=False)  # s between regular check times
     accel_bound: float = field(init=False, repr=False)  # the top acceleration, 1/s x v_max
+    # The top of the velocity's response to a unit step of the set point (also the top of a
+    # position's response to a unit impulse of it): how far a set point acting dt s early or
+    # late can move a path, per m/s of set point change and s of dt.
+    step_response_bound: float = field(init=False, repr=False)
+    _system: tuple = field(init=False, repr=False)  # (A, B, delay, pending) of Eq. (8)
     _tail: float = field(init=False, repr=False)  # the top reach after the horizon, per m/s
 
     def __post_init__(self) -> None:
@@ -88,7 +97,10 @@ class BrakingModel:
         # Components: velocity, acceleration (initial states), the pending set points and this
         # step's (unit inputs on their intervals).
         pulses = [(delay - j * p, delay - (j - 1) * p) for j in range(1, n_pending + 1)]
-        pulses.append((delay, delay + p))
+        hold = p if self.hold_s is None else float(self.hold_s)
+        if not (hold > 0 and math.isfinite(hold)):
+            raise ValueError(f"hold must be a positive number of s, got {hold}")
+        pulses.append((delay, delay + hold))
         per_period = math.ceil(p / _MAX_CHECK_STEP_S - 1e-9)
         check = p / per_period
         fine = check / _FINE_STEPS
@@ -135,20 +147,13 @@ class BrakingModel:
         coefficients = np.vstack([np.ones(len(times)), pos[:, 0], pos[:, 1],
                                   pos[:, 2:2 + n_pending].T])
 
-        def held_state(s0: float, s1: float, t: float) -> np.ndarray:
-            lo, hi = max(s0, 0.0), min(s1, t)
-            if hi <= lo:
-                return np.zeros(3)
-            return expm(a * (t - hi)) @ gamma(hi - lo)
-
         # One period ahead, the state [p, v, a] from [p, v, a, pending..., u].
-        one = np.zeros((3, 3 + n_pending + 1))
-        one[:, :3] = expm(a * p)
-        for c, (s0, s1) in enumerate(pulses):
-            one[:, 3 + c] = held_state(s0, s1, p)
+        one = _ahead(a, b, delay, p, n_pending, p)
         for name, value in (("times", times), ("g", pos[:, -1].copy()), ("step_matrix", one),
                             ("_coefficients", coefficients), ("check_step_s", check),
                             ("accel_bound", float(l1[1] * _REACH_FACTOR)),
+                            ("step_response_bound", float(l1[0] * _REACH_FACTOR)),
+                            ("_system", (a, b, delay, n_pending)),
                             ("_tail", np.concatenate([[l1[0], l1[1]],
                                                       np.ones(len(pulses))]) @ tail)):
             object.__setattr__(self, name, value)
@@ -188,3 +193,62 @@ class BrakingModel:
         parts = [positions, velocities, accels, *np.moveaxis(history, 1, 0), command]
         stacked = np.stack(parts)  # (3 + M + 1, N, 3)
         return np.einsum("sj,jnd->snd", self.step_matrix, stacked)
+
+    def g_for_hold(self, hold_s: float) -> np.ndarray:
+        """``g`` (K,) s were this step's set point held ``hold_s`` s (instead of ``hold_s`` of
+        the model): exact, from Eq. (8)'s step response at each check time (a few ms, where
+        building a model takes a fine trace)."""
+        a, b, delay, _ = self._system
+        gain = self.response.gain
+
+        def step_position(t: float) -> float:  # position at t after a unit step at 0, m/(m/s)
+            if t <= 0:
+                return 0.0
+            aug = np.zeros((4, 4))
+            aug[:3, :3] = a
+            aug[:3, 3] = b
+            return float(expm(aug * t)[0, 3])
+
+        hold = float(hold_s)
+        out = np.empty(len(self.times))
+        for k, t in enumerate(self.times[:-1]):
+            out[k] = step_position(t - delay) - step_position(t - delay - hold)
+        out[-1] = gain * hold  # at rest: the whole pulse's displacement
+        return out
+
+    def advance_by(self, elapsed_s: float, positions: np.ndarray, velocities: np.ndarray,
+                   accels: np.ndarray, history: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """As :meth:`advance`, ``elapsed_s`` from now instead of one period (the next step
+        came early or late; ``command`` is held until the next set point replaces it, which
+        acts ``elapsed_s`` plus the delay from now), (3, N, 3)."""
+        a, b, delay, n_pending = self._system
+        matrix = _ahead(a, b, delay, self.period_s, n_pending, float(elapsed_s))
+        parts = [positions, velocities, accels, *np.moveaxis(history, 1, 0), command]
+        return np.einsum("sj,jnd->snd", matrix, np.stack(parts))
+
+
+def _ahead(a: np.ndarray, b: np.ndarray, delay: float, period: float, n_pending: int,
+           t: float) -> np.ndarray:
+    """The state [p, v, a] ``t`` s ahead from [p, v, a, pending..., u], (3, 3 + M + 1): the
+    pending set points on their periods, this step's from the delay on (held past ``t``)."""
+    def gamma(span: float) -> np.ndarray:
+        if span <= 0:
+            return np.zeros(3)
+        aug = np.zeros((4, 4))
+        aug[:3, :3] = a
+        aug[:3, 3] = b
+        return expm(aug * span)[:3, 3]
+
+    def held(s0: float, s1: float) -> np.ndarray:
+        lo, hi = max(s0, 0.0), min(s1, t)
+        if hi <= lo:
+            return np.zeros(3)
+        return expm(a * (t - hi)) @ gamma(hi - lo)
+
+    pulses = [(delay - j * period, delay - (j - 1) * period) for j in range(1, n_pending + 1)]
+    pulses.append((delay, math.inf))
+    out = np.zeros((3, 3 + n_pending + 1))
+    out[:, :3] = expm(a * t)
+    for c, (s0, s1) in enumerate(pulses):
+        out[:, 3 + c] = held(s0, s1)
+    return out

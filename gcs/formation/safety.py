@@ -31,6 +31,7 @@ Units: m, m/s, s; world ENU; arrays (N, 3).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ from gcs.formation.braking import BrakingModel
 from gcs.formation.controller import saturate
 from gcs.formation.obstacles import Obstacle, Room
 from gcs.formation.safety_settings import SafetySettings
+from gcs.formation.timing import TimingGuard
 
 __all__ = ["FilterReport", "FilterResult", "SafetyFilter"]
 
@@ -54,6 +56,9 @@ _INFEASIBLE = 1e-5
 _CONVERGED = 1e-5  # m/s: Hildreth stops here; the final scaling then makes it exact
 _REPORTED = 20  # active constraints named per step (all are counted)
 _ESCAPE = 0.9  # an infeasible constraint asks for this share of v_max of escape
+# s: a step this long after the last one follows a wait (a phase began): the last command has
+# been held since, steady
+_STEADY_AFTER_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -70,11 +75,21 @@ class FilterReport:
     active: tuple[tuple[str, str, str], ...]
     active_count: int
     infeasible: tuple[str, ...]
+    # The admissible speed this step, m/s (below v_max: the measured timing slowed the swarm),
+    # and, on the step where the timing went beyond what the filter covers, why (else "").
+    speed_limit_mps: float = math.inf
+    timing: str = ""
 
     def as_dict(self) -> dict[str, object]:
-        return {"changed_max_mps": round(self.changed_max_mps, 5), "changed": self.changed,
-                "active": [list(a) for a in self.active], "active_count": self.active_count,
-                "infeasible": list(self.infeasible)}
+        out: dict[str, object] = {
+            "changed_max_mps": round(self.changed_max_mps, 5), "changed": self.changed,
+            "active": [list(a) for a in self.active], "active_count": self.active_count,
+            "infeasible": list(self.infeasible)}
+        if math.isfinite(self.speed_limit_mps):
+            out["speed_limit_mps"] = round(self.speed_limit_mps, 3)
+        if self.timing:
+            out["timing"] = self.timing
+        return out
 
 
 @dataclass(frozen=True)
@@ -137,15 +152,29 @@ class SafetyFilter:
     def __init__(self, settings: SafetySettings, period_s: float, v_max: float,
                  obstacles: Sequence[Obstacle] = (), room: Room | None = None) -> None:
         self.settings = settings
-        self.model = BrakingModel(settings.response, period_s, settings.latency_s,
-                                  settings.horizon_s)
+        # A set point arrives latency_s .. latency_s + latency_jitter_s after it is computed:
+        # modelled at the middle, the rest is a position error (timing.py).
+        self._delay = settings.latency_s + 0.5 * settings.latency_jitter_s
+        self.model = BrakingModel(settings.response, period_s, self._delay, settings.horizon_s)
         self.period_s = period_s
         self.v_max = float(v_max)
         self.obstacles = tuple(obstacles)
         self.room = room
         self._prev: _Memory | None = None
+        self.timing = TimingGuard(settings, period_s, self.v_max, self.model)
+        self._holds: dict[float, np.ndarray] = {round(period_s, 6): self.model.g}
+        self._g_lo = self._g_hi = self.model.g
         g = self.model.g
         self._g_pos = g > 1e-9
+
+    def _g_for(self, hold: float) -> np.ndarray:
+        """``g`` of this step's set point held ``hold`` s (cached: one model per hold)."""
+        key = round(hold, 6)
+        g = self._holds.get(key)
+        if g is None:
+            g = self.model.g_for_hold(hold)
+            self._holds[key] = g
+        return g
 
     def reset(self) -> None:
         """Forget every vehicle (a new phase of flight with other commands in the pipe)."""
@@ -172,9 +201,16 @@ class SafetyFilter:
         if prev is None or not known.any():
             return accel, history
         r = rows[known]
-        if now - prev.t < 1.5 * self.period_s:
+        elapsed = now - prev.t
+        if abs(elapsed - self.period_s) < 1e-6 * self.period_s:
             state = self.model.advance(prev.p[r], prev.v[r], prev.a[r], prev.history[r],
                                        prev.u[r])
+        elif 0 < elapsed < _STEADY_AFTER_S:  # the step came early or late: as it really came
+            state = self.model.advance_by(elapsed, prev.p[r], prev.v[r], prev.a[r],
+                                          prev.history[r], prev.u[r])
+        else:
+            state = None
+        if state is not None:
             accel[known] = state[2]
             if m:
                 history[known, 0] = prev.u[r]
@@ -186,32 +222,41 @@ class SafetyFilter:
     # ----- the filter --------------------------------------------------------------------------
     def filter(self, now: float, ids: Sequence[str], positions: np.ndarray,
                velocities: np.ndarray, nominal: np.ndarray,
-               extra_obstacles: Sequence[Obstacle] = (), floor: bool = True) -> FilterResult:
+               extra_obstacles: Sequence[Obstacle] = (), floor: bool = True,
+               ages: np.ndarray | None = None) -> FilterResult:
         """Filtered commands for vehicles ``ids`` at ``positions`` ((N, 3) m) moving at
         ``velocities`` ((N, 3) m/s; non-finite rows count as at rest) whose nominal commands
         are ``nominal`` ((N, 3) m/s). ``extra_obstacles`` are kept away from this step only;
-        ``floor`` False leaves the floor out (landing)."""
+        ``floor`` False leaves the floor out (landing). ``ages`` (N,) s: how old each
+        vehicle's newest telemetry is (NaN or None: not known, taken as fresh); the error of
+        a position predicted that far grows with it (:class:`TimingGuard`)."""
         p = np.asarray(positions, dtype=float).reshape(-1, 3)
         v = np.asarray(velocities, dtype=float).reshape(-1, 3)
         v = np.where(np.isfinite(v), v, 0.0)
-        u_nom = saturate(np.asarray(nominal, dtype=float).reshape(-1, 3), self.v_max)
         n = len(p)
+        plan = self.timing.step(now, n, ages)
+        self._g_lo, self._g_hi = self._g_for(plan.hold_lo_s), self._g_for(plan.hold_hi_s)
+        speed = plan.speed_mps
+        u_nom = saturate(np.asarray(nominal, dtype=float).reshape(-1, 3), speed)
         rows_prev = self._rows_of_previous(ids)
         accel, history = self._pipe(rows_prev, now)
         memory = _Memory(tuple(ids), now, p, v, accel, history, u_nom)
         if n == 0:
             self._prev = memory
-            return FilterResult(u_nom, FilterReport(0.0, 0, (), 0, ()))
+            return FilterResult(u_nom, FilterReport(0.0, 0, (), 0, (), plan.report_speed,
+                                                    plan.note))
         f = self.model.free_paths(p, v, accel, history)  # (N, K, 3)
         s = self.settings
         margin = self.model.margins(self.v_max)  # (K,)
-        d_pair = s.min_separation_m + 2 * s.position_error_m
-        d_obs = s.obstacle_margin_m + s.position_error_m
-        d_wall = s.wall_margin_m + s.position_error_m
+        err = plan.errors_m  # (N,) each believed position's error bound, m
+        d_pair = s.min_separation_m + err  # per vehicle: a pair adds both
+        d_obs = s.obstacle_margin_m + err
+        d_wall = s.wall_margin_m + err
         moved = f - p[:, None, :]
         path = math.sqrt(float(np.einsum("nkd,nkd->nk", moved, moved).max()))
         # How far a path gets from where the vehicle is now, with its margin, m.
-        reach = path + float(self.model.g.max()) * self.v_max + float(margin.max())
+        reach = (path + float(self._g_hi.max()) * self.v_max + float(margin.max())
+                 + float(err.max()))
         cons = _Constraints([], [], [], [], [])
         infeasible = np.zeros(n, dtype=bool)
         self._pairs(rows_prev, p, f, margin, d_pair, reach, cons, infeasible, memory)
@@ -225,20 +270,23 @@ class SafetyFilter:
             bad = (np.einsum("cd,cd->c", a, u_nom[rows]) < b - _TOL)
             solve = np.unique(rows[bad])
             if len(solve):
-                u[solve] = self._solve(solve, rows, a, b, u_nom, infeasible)
+                u[solve] = self._solve(solve, rows, a, b, u_nom, infeasible, speed)
             slack = np.einsum("cd,cd->c", a, u[rows]) - b
             active_mask = np.isin(rows, solve) & (slack < 1e-6)
-        u = saturate(u, self.v_max)
+        u = saturate(u, speed)
         memory.u = u
         self._prev = memory
-        return FilterResult(u, self._report(ids, u, u_nom, rows, kind, other, active_mask,
-                                            infeasible))
+        self.timing.flown(float(np.sqrt(np.einsum("nd,nd->n", u, u).max())))
+        report = self._report(ids, u, u_nom, rows, kind, other, active_mask, infeasible)
+        return FilterResult(u, dataclasses.replace(report, speed_limit_mps=plan.report_speed,
+                                                   timing=plan.note))
 
     def _pairs(self, rows_prev: np.ndarray, p: np.ndarray, f: np.ndarray, margin: np.ndarray,
-               d_pair: float, reach: float, cons: _Constraints, infeasible: np.ndarray,
+               d_pair: np.ndarray, reach: float, cons: _Constraints, infeasible: np.ndarray,
                memory: _Memory) -> None:
         if len(p) >= 2:
-            pairs = cKDTree(p).query_pairs(d_pair + 2 * reach, output_type="ndarray")
+            pairs = cKDTree(p).query_pairs(float(d_pair.max()) * 2 + 2 * reach,
+                                           output_type="ndarray")
         else:
             pairs = np.zeros((0, 2), np.intp)
         if len(pairs):
@@ -249,7 +297,9 @@ class SafetyFilter:
             r = np.arange(len(i))
             normal = _normalized(rel[r, k_star], dist[r, k_star], p[i] - p[j])
             proj = np.einsum("pkd,pd->pk", rel, normal)
-            limit = np.broadcast_to(d_pair + 2.0 * margin, proj.shape)  # (P, K)
+            pair_d = d_pair[i] + d_pair[j] - self.settings.min_separation_m
+            tol = 2.0 * float(margin[0])  # what check times off the last step's may lose
+            limit = pair_d[:, None] + tol + 2.0 * margin[None, :]  # (P, K)
             if self._prev is not None and len(self._prev.pair_keys):
                 prev = self._previous_pair_normals(rows_prev, i, j)
                 _keep_braking_feasible(rel, normal, proj, prev, limit)
@@ -260,11 +310,10 @@ class SafetyFilter:
                     break
                 other = _normalized(rel[:, k], dist[:, k], p[i] - p[j])
                 _keep_braking_feasible(rel, normal, proj, other, limit)
-            beta, early_ok = self._beta(proj, limit)
+            beta, bad = self._beta(proj, limit, tol)
             keys = i * len(p) + j  # query_pairs gives i < j
             order = np.argsort(keys)
             memory.pair_keys, memory.pair_normals = keys[order], normal[order]
-            bad = (beta > _INFEASIBLE) | ~early_ok
             infeasible[i[bad]] = True
             infeasible[j[bad]] = True
             keep = beta > -2.0 * self.v_max
@@ -292,7 +341,7 @@ class SafetyFilter:
         return out
 
     def _obstacle_constraints(self, rows_prev: np.ndarray, p: np.ndarray, f: np.ndarray,
-                              margin: np.ndarray, d_obs: float, reach: float,
+                              margin: np.ndarray, d_obs: np.ndarray, reach: float,
                               extra: tuple[Obstacle, ...],
                               cons: _Constraints, infeasible: np.ndarray, memory: _Memory
                               ) -> None:
@@ -303,6 +352,7 @@ class SafetyFilter:
         for o, obs in enumerate(everything):
             d_now, _ = obs.distance_normal(p)
             near = np.flatnonzero(d_now < d_obs + reach)
+            dn = d_obs[near]
             if not len(near):
                 continue
             pts = f[near].reshape(-1, 3)
@@ -320,19 +370,20 @@ class SafetyFilter:
                 seen = back >= 0
                 prev[seen] = prev_planes[o, back[seen]]
             proj = np.einsum("nkd,nd->nk", f[near], normal) - offset[:, None]
-            limit = np.broadcast_to(d_obs + margin, proj.shape)
+            tol = float(margin[0])
+            limit = dn[:, None] + tol + margin[None, :]
             if prev_planes is not None:
                 _keep_braking_feasible(f[near], normal, proj, prev[:, :3], limit, offset,
                                        prev[:, 3])
-            beta, early_ok = self._beta(proj, limit)
+            beta, bad = self._beta(proj, limit, tol)
             memory.obstacle_planes[o, near, :3] = normal
             memory.obstacle_planes[o, near, 3] = offset
-            infeasible[near[(beta > _INFEASIBLE) | ~early_ok]] = True
+            infeasible[near[bad]] = True
             keep = beta > -self.v_max
             cons.add(near[keep], normal[keep], beta[keep], 1, np.full(int(keep.sum()), o))
 
     def _wall_constraints(self, p: np.ndarray, f: np.ndarray, margin: np.ndarray,
-                          d_wall: float, reach: float, floor: bool, cons: _Constraints,
+                          d_wall: np.ndarray, reach: float, floor: bool, cons: _Constraints,
                           infeasible: np.ndarray) -> None:
         room = self.room
         if room is None:
@@ -348,25 +399,40 @@ class SafetyFilter:
             if not len(near):
                 continue
             proj = sign * (f[near, :, axis] - bound)  # (n, K): distance inside the face
-            beta, early_ok = self._beta(proj, np.broadcast_to(d_wall + margin, proj.shape))
-            infeasible[near[(beta > _INFEASIBLE) | ~early_ok]] = True
+            tol = float(margin[0])
+            beta, bad = self._beta(proj, d_wall[near][:, None] + tol + margin[None, :], tol)
+            infeasible[near[bad]] = True
             keep = beta > -self.v_max
             normal = np.zeros((int(keep.sum()), 3))
             normal[:, axis] = sign
             cons.add(near[keep], normal, beta[keep], 2, np.full(int(keep.sum()), face))
 
-    def _beta(self, proj: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _beta(self, proj: np.ndarray, limit: np.ndarray, tol: float
+              ) -> tuple[np.ndarray, np.ndarray]:
         """``max_k (limit_k - proj_k) / g_k`` over the check times the command reaches, and
-        whether the ones before it (the dead time) keep their ``limit`` on their own; ``proj``
-        and ``limit`` (P, K) m. Returns (P,) each."""
+        whether braking misses some ``limit`` by more than ``tol`` (the constraint cannot be
+        met: the fallback); ``proj`` and ``limit`` (P, K) m, ``tol`` m. Returns (P,) each.
+
+        ``limit`` carries ``tol`` on top of what the distance needs: when braking misses it by
+        less (check times off the last step's, when a step came early or late, lose up to the
+        chord margin of the last step's promise), the solution's exact-feasibility scaling still
+        keeps the path no closer than braking's, which is within ``tol`` of ``limit``."""
         gp = self._g_pos
-        beta = ((limit[:, gp] - proj[:, gp]) / self.model.g[gp]).max(axis=1)
-        if gp.all():
-            return beta, np.ones(len(proj), dtype=bool)
-        return beta, (proj[:, ~gp] >= limit[:, ~gp] - 1e-7).all(axis=1)
+        # Every hold from the shortest to the longest allowed for: g grows with the hold, so
+        # a constraint that asks for motion is tightest under the shortest, one that allows
+        # some under the longest (the path is F + g u with one scalar g per hold).
+        need = limit[:, gp] - proj[:, gp]
+        g = np.where(need > 0, self._g_lo[gp], self._g_hi[gp])
+        beta = (need / g).max(axis=1)
+        early_ok = (np.ones(len(proj), dtype=bool) if gp.all()
+                    else (proj[:, ~gp] >= limit[:, ~gp] - 1e-7).all(axis=1))
+        bad = (beta > _INFEASIBLE) | ~early_ok
+        if bad.any():
+            bad &= (limit - proj).max(axis=1) > tol + 1e-9
+        return beta, bad
 
     def _solve(self, solve: np.ndarray, rows: np.ndarray, a: np.ndarray, b: np.ndarray,
-               u_nom: np.ndarray, infeasible: np.ndarray) -> np.ndarray:
+               u_nom: np.ndarray, infeasible: np.ndarray, speed: float) -> np.ndarray:
         """Each of the vehicles ``solve``: ``min |u - u_nom|^2`` s.t. its ``a . u >= b``."""
         sel = np.isin(rows, solve)
         r, aa, bb = rows[sel], a[sel], b[sel]
@@ -382,7 +448,7 @@ class SafetyFilter:
         a_pad[local, slot] = aa
         bad = infeasible[solve]
         if bad.any():  # infeasible: ask for escape at up to v_max instead of the impossible
-            cap = _ESCAPE * self.v_max * np.linalg.norm(aa, axis=1)
+            cap = _ESCAPE * speed * np.linalg.norm(aa, axis=1)
             bb = np.where(bad[local], np.minimum(bb, cap), bb)
         b_pad[local, slot] = bb
         u = _hildreth(u_nom[solve], a_pad, b_pad)

@@ -43,8 +43,10 @@ class SafetySettings:
       floor), m.
     position_error_m: the largest error of a believed position the filter allows for (the
       estimator's error after prediction to the step's time), m; added to every distance kept.
-    latency_s: the longest time from a set point's computation to its arrival at the vehicle, s
-      (added to the model's dead time).
+    latency_s: the shortest time from a set point's computation to its arrival at the vehicle,
+      s (added to the model's dead time).
+    latency_jitter_s: how much later than ``latency_s`` a set point may arrive, s (the filter
+      models the middle and allows for the rest; docs/safety.md).
     horizon_s: how far ahead the filter checks each vehicle's braking path, s.
     response: the vehicles' velocity response (Eq. (8)).
     """
@@ -57,5 +59,6 @@ class SafetySettings:
     wall_margin_m: _NonNegative = 0.1
     position_error_m: Annotated[float, Field(ge=0, le=1)] = 0.01
     latency_s: Annotated[float, Field(ge=0, le=1)] = 0.0
+    latency_jitter_s: Annotated[float, Field(ge=0, le=1)] = 0.0
     horizon_s: Annotated[float, Field(gt=0, le=10)] = 1.2
     response: VehicleResponse = VehicleResponse()

@@ -141,6 +141,10 @@ class LinkCore(HandshakeMixin, OwnershipMixin, OutboundMixin):
         self._command_out: list[Attempt | Finished | ParamSend | ParamDone] = []
         self._by_sysid: dict[int, VehicleState] = {}
         self._vehicles: dict[str, VehicleState] = {}
+        # The vehicles that may have a command, parameter or stream-request deadline: the
+        # timers scan these, not every vehicle (a large shard is idle nearly always). Added
+        # wherever such a deadline can begin (:meth:`_arm_timers`), dropped when idle.
+        self._timed: dict[str, VehicleState] = {}
         for t in targets:
             self._add_target(t, created_s)
         self._out: list[Output] = []
@@ -228,12 +232,28 @@ class LinkCore(HandshakeMixin, OwnershipMixin, OutboundMixin):
         if not self._started:
             return math.inf
         t = min(self._next_heartbeat, self._next_keepalive, self._next_watchdog)
-        for v in self._vehicles.values():
+        plans = self._plans
+        idle = []
+        for vid, v in self._timed.items():
+            busy = False
             if v.commands.busy():
+                busy = True
                 t = min(t, v.commands.next_deadline())
             if v.params.busy():
+                busy = True
                 t = min(t, v.params.next_deadline())
+            p = plans[vid].next_deadline()
+            if p < t:
+                t = p
+            if not busy and p == math.inf:
+                idle.append(vid)
+        for vid in idle:
+            del self._timed[vid]
         return min(t, self._handshake_deadline())
+
+    def _arm_timers(self, v: VehicleState) -> None:
+        """``v`` may have a deadline from now on (a command, parameter or stream request)."""
+        self._timed[v.vehicle_id] = v
 
     # ---- life cycle and timers ---------------------------------------------------------------
 
@@ -282,7 +302,7 @@ class LinkCore(HandshakeMixin, OwnershipMixin, OutboundMixin):
         if due >= self._next_watchdog:
             self._watchdog(now)
             self._next_watchdog = now + self._watchdog_period
-        for v in self._vehicles.values():
+        for v in list(self._timed.values()):
             if v.commands.busy():
                 v.commands.tick(now)
             if v.params.busy():
@@ -383,6 +403,8 @@ class LinkCore(HandshakeMixin, OwnershipMixin, OutboundMixin):
                 plan.heard(msgid)
             handler = v.dispatch.get(msgid)
             if handler is None:
+                if self._trim and msgid not in v.trimmed:
+                    self._trim_stream(v, msgid, now)
                 continue
             try:
                 changed = handler(payload, now)

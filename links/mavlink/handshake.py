@@ -37,6 +37,8 @@ __all__ = ["HandshakeMixin"]
 log = logging.getLogger(__name__)
 
 LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+TRIMMED_GLOBAL_POSITION_HZ = 1.0  # with trim_streams: only its home altitude is read
 SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
 REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
 
@@ -48,6 +50,13 @@ class HandshakeMixin:
         self._rate_requests: dict[int, tuple[int, float]] = {}  # ticket -> (msgid, Hz)
         self._once_requests: dict[int, int] = {}  # ticket -> msgid (REQUEST_MESSAGE)
         rates = requested_rates(options.position_rate_hz, options.message_rates_hz)
+        if options.trim_streams and GLOBAL_POSITION_INT not in options.message_rates_hz:
+            rates[GLOBAL_POSITION_INT] = TRIMMED_GLOBAL_POSITION_HZ
+        # trim_streams: the ids never asked to stop (requested, or decoded), and the requests
+        # to stop a stream in flight (ticket -> msgid).
+        self._trim = options.trim_streams
+        self._keep_streams = frozenset(rates)
+        self._trim_requests: dict[int, int] = {}
         self._plans = {
             vid: StreamPlan(rates, REQUESTED_ONCE, options.stream_timeout_s, options.stream_retries)
             for vid in self._vehicles
@@ -60,12 +69,15 @@ class HandshakeMixin:
         return self._plans[vehicle_id]
 
     def _handshake_deadline(self: LinkCore) -> float:
-        t = min((p.next_deadline() for p in self._plans.values()), default=math.inf)
-        return min([t, *(until for until, _ in self._held)])
+        # (The plans' own deadlines are in LinkCore.next_deadline's scan of the timed
+        # vehicles: a plan has one only after _request_rates or _rate_answered armed them.)
+        if not self._held:
+            return math.inf
+        return min(until for until, _ in self._held)
 
     def _handshake_tick(self: LinkCore, now: float) -> None:
         due = now + DUE_EPS_S
-        for v in self._vehicles.values():
+        for v in list(self._timed.values()):
             # (Not while lost: its return restarts the handshake anyway.)
             if due >= self._plans[v.vehicle_id].next_deadline() and not v.lost:
                 self._request_streams(v, now)
@@ -83,12 +95,15 @@ class HandshakeMixin:
         """The vehicle was first heard, or is back: (re)start its handshake. Before
         :meth:`start` the requests wait for it (they are never dropped)."""
         self._plans[v.vehicle_id].begin(now)
+        v.trimmed.clear()  # (it may have rebooted onto its default streams)
+        self._arm_timers(v)
         if self._started:
             self._request_streams(v, now)
 
     def _request_streams(self: LinkCore, v: VehicleState, now: float) -> None:
         """Send every interval request that is due, and the one-off message requests."""
         plan = self._plans[v.vehicle_id]
+        self._arm_timers(v)
         for msgid, hz in plan.due(now):
             ticket = next(self._tickets)
             self._rate_requests[ticket] = (msgid, hz)
@@ -102,9 +117,32 @@ class HandshakeMixin:
             v.commands.submit(ticket, REQUEST_MESSAGE, params, now)
         self.timers_changed = True
 
+    def _trim_stream(self: LinkCore, v: VehicleState, msgid: int, now: float) -> None:
+        """A message the link has no use for arrived (``trim_streams``): ask the vehicle, once
+        per handshake, to stop streaming it (MAV_CMD_SET_MESSAGE_INTERVAL, -1)."""
+        if not self._started:
+            return  # (asked once started, at its next message)
+        v.trimmed.add(msgid)
+        if msgid in self._keep_streams:
+            return
+        ticket = next(self._tickets)
+        self._trim_requests[ticket] = msgid
+        self.count("streams_trimmed")
+        self._arm_timers(v)
+        params: Params = (float(msgid), -1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        v.commands.submit(ticket, SET_MESSAGE_INTERVAL, params, now)
+        self.timers_changed = True
+
     def _handshake_answer(self: LinkCore, v: VehicleState, item: Finished, now: float) -> bool:
         """Take a finished command that is the handshake's (a request of its own, or a refusal
         to hold for its reason); False: an ordinary answer for the core to hand out."""
+        trimmed = self._trim_requests.pop(item.ticket, None)
+        if trimmed is not None:
+            if item.error is not None:
+                self.count("trim_refused")
+                log.debug("%s: message %d not stopped: %s", v.vehicle_id, trimmed,
+                          item.error.result)
+            return True
         rate = self._rate_requests.pop(item.ticket, None)
         if rate is not None:
             self._rate_answered(v, rate[0], rate[1], item.error, now)
@@ -131,6 +169,7 @@ class HandshakeMixin:
         now: float,
     ) -> None:
         plan = self._plans[v.vehicle_id]
+        self._arm_timers(v)
         refusal = None if error is None or isinstance(error, CommandTimeout) else error.result
         if not self._started:
             plan.answered(msgid, now, None)  # the link closed with it in flight: ask at start

@@ -138,6 +138,14 @@ class MavlinkLink(Link):
         self.core.receive_datagram(data, addr, self.clock.now())
         self.flush()
 
+    def datagrams_received(self, batch: list[tuple[bytes, Address]]) -> None:
+        """Several datagrams read in one wake-up: one clock reading, one flush."""
+        core = self.core
+        now = self.clock.now()
+        for data, addr in batch:
+            core.receive_datagram(data, addr, now)
+        self.flush()
+
     def stream_received(self, data: bytes, addr: Address) -> None:
         self.core.receive_stream(data, addr, self.clock.now())
         self.flush()

@@ -18,7 +18,17 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["Encoder", "Inbound", "command_name", "crc_extras", "mavlink", "result_name"]
+from links.mavlink.framing import mcrf4xx
+
+__all__ = [
+    "Encoder",
+    "Inbound",
+    "WirePacker",
+    "command_name",
+    "crc_extras",
+    "mavlink",
+    "result_name",
+]
 
 VELOCITY_ONLY_MASK = (
     mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
@@ -86,8 +96,38 @@ class Inbound:
         return self.unpacker.unpack_from(payload)
 
 
+class WirePacker:
+    """Packs one message type as MAVLink 2 frames with ``struct`` and the C CRC, byte for byte
+    as pymavlink's ``MAVLink_message.pack`` does (unsigned: the link's guard signs), without
+    building a message object: the fields are given in *wire order* (the class's
+    ``ordered_fieldnames``: largest type first).
+
+    Args:
+        msgtype: the pymavlink message class (its id, ``crc_extra`` and wire ``struct``).
+    """
+
+    def __init__(self, msgtype: type[mavlink.MAVLink_message]) -> None:
+        msgid = msgtype.id
+        self._pack = msgtype.unpacker.pack
+        self._extra = bytes((msgtype.crc_extra & 0xFF,))
+        self._id = bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
+
+    def frame(self, seq: int, system_id: int, component_id: int, *fields: object) -> bytes:
+        """The frame of ``fields`` (wire order) from (``system_id``, ``component_id``)."""
+        payload = self._pack(*fields)
+        # MAVLink 2 drops trailing zero bytes of the payload, keeping at least one.
+        short = payload.rstrip(b"\x00") or payload[:1]
+        head = bytes((len(short), 0, 0, seq, system_id, component_id)) + self._id + short
+        crc = mcrf4xx(head + self._extra, 0xFFFF)
+        return b"\xfd" + head + bytes((crc & 0xFF, crc >> 8))
+
+
 class Encoder:
     """Packs outgoing messages as one MAVLink 2 source (the GCS), with its own sequence number.
+
+    The messages the link sends all the time (HEARTBEAT, COMMAND_LONG, the velocity set point)
+    are packed by :class:`WirePacker` (byte-identical to pymavlink's frames, checked in the
+    tests); any other goes through pymavlink's ``pack``.
 
     Args:
         system_id: our MAVLink system id (255 is the GCS convention).
@@ -99,23 +139,34 @@ class Encoder:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.system_id = system_id
         self.component_id = component_id
+        self._heartbeat = WirePacker(mavlink.MAVLink_heartbeat_message)
+        self._command_long = WirePacker(mavlink.MAVLink_command_long_message)
+        self._setpoint = WirePacker(mavlink.MAVLink_set_position_target_local_ned_message)
 
     def pack(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = bytes(msg.pack(self._mav))
         self._mav.seq = (self._mav.seq + 1) % 256
         return buf
 
+    def _next_seq(self) -> int:
+        mav = self._mav
+        seq = mav.seq
+        mav.seq = (seq + 1) % 256
+        return seq
+
     def heartbeat(self) -> bytes:
         """A GCS HEARTBEAT (type GCS, autopilot INVALID, state ACTIVE)."""
-        return self.pack(
-            mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS,
-                mavlink.MAV_AUTOPILOT_INVALID,
-                0,
-                0,
-                mavlink.MAV_STATE_ACTIVE,
-                3,
-            )
+        # Wire order: custom_mode, type, autopilot, base_mode, system_status, mavlink_version.
+        return self._heartbeat.frame(
+            self._next_seq(),
+            self.system_id,
+            self.component_id,
+            0,
+            mavlink.MAV_TYPE_GCS,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            3,
         )
 
     def command_long(
@@ -126,10 +177,16 @@ class Encoder:
         confirmation: int,
         params: tuple[float, float, float, float, float, float, float],
     ) -> bytes:
-        return self.pack(
-            mavlink.MAVLink_command_long_message(
-                target_system, target_component, command, confirmation & 0xFF, *params
-            )
+        # Wire order: param1..7, command, target_system, target_component, confirmation.
+        return self._command_long.frame(
+            self._next_seq(),
+            self.system_id,
+            self.component_id,
+            *params,
+            command,
+            target_system,
+            target_component,
+            confirmation & 0xFF,
         )
 
     def velocity_setpoint(
@@ -142,23 +199,26 @@ class Encoder:
         vd: float,
     ) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED, velocity only, MAV_FRAME_LOCAL_NED, m/s NED."""
-        return self.pack(
-            mavlink.MAVLink_set_position_target_local_ned_message(
-                time_boot_ms & 0xFFFFFFFF,
-                target_system,
-                target_component,
-                mavlink.MAV_FRAME_LOCAL_NED,
-                VELOCITY_ONLY_MASK,
-                0.0,
-                0.0,
-                0.0,
-                vn,
-                ve,
-                vd,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            )
+        # Wire order: time_boot_ms, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate,
+        # type_mask, target_system, target_component, coordinate_frame.
+        return self._setpoint.frame(
+            self._next_seq(),
+            self.system_id,
+            self.component_id,
+            time_boot_ms & 0xFFFFFFFF,
+            0.0,
+            0.0,
+            0.0,
+            vn,
+            ve,
+            vd,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            VELOCITY_ONLY_MASK,
+            target_system,
+            target_component,
+            mavlink.MAV_FRAME_LOCAL_NED,
         )

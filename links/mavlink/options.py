@@ -126,6 +126,13 @@ class MavlinkOptions:
         position_rate_hz: LOCAL_POSITION_NED rate requested from each vehicle, Hz; also the
             expected rate that ``link_quality`` compares against.
         message_rates_hz: further message id -> rate requests, Hz.
+        trim_streams: ask each vehicle to stop every stream the link has no use for (the first
+            message of an id the link does not decode, nor asked for, is answered with
+            MAV_CMD_SET_MESSAGE_INTERVAL -1, once per vehicle and handshake), and to send
+            GLOBAL_POSITION_INT, of which only the home altitude is read, at 1 Hz (unless
+            ``message_rates_hz`` names it). For large shards: a PX4-like vehicle streams
+            ATTITUDE, GPS_RAW_INT... that the link would parse and drop. Off by default: other
+            tools on the same MAVLink channel (a tlog reader) may want them.
         heartbeat_period_s: GCS HEARTBEAT period, s.
         command_timeout_s, command_retries, in_progress_timeout_s: see
             :class:`~links.mavlink.commands.CommandTracker`.
@@ -169,6 +176,7 @@ class MavlinkOptions:
     gcs_component_id: int = 190
     position_rate_hz: float = 30.0
     message_rates_hz: Mapping[int, float] = dataclasses.field(default_factory=dict)
+    trim_streams: bool = False
     heartbeat_period_s: float = 1.0
     command_timeout_s: float = 0.5
     command_retries: int = 3
@@ -214,6 +222,9 @@ class MavlinkOptions:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"option {name}: expected a number >= 0, got {value!r}")
+        if not isinstance(self.trim_streams, bool):
+            raise ValueError(f"option trim_streams: expected true or false, got "
+                             f"{self.trim_streams!r}")
         for name in ("gcs_system_id", "gcs_component_id"):
             value = getattr(self, name)
             if not isinstance(value, int) or not 1 <= value <= 255:

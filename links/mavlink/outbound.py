@@ -39,6 +39,7 @@ class OutboundMixin:
         :class:`CommandDone` will carry (possibly already queued, when it cannot be sent)."""
         v = self._vehicles[vehicle_id]
         ticket = next(self._tickets)
+        self._arm_timers(v)
         v.commands.submit(ticket, command, params, now)
         self._pump(now)
         return ticket
@@ -59,6 +60,7 @@ class OutboundMixin:
         vehicle answered with (:mod:`links.mavlink.parameters`)."""
         v = self._vehicles[vehicle_id]
         ticket = next(self._tickets)
+        self._arm_timers(v)
         if value is None:
             v.params.read(ticket, name, now)
         else:
@@ -128,7 +130,15 @@ class OutboundMixin:
         not three finite numbers is logged and ignored."""
         v = self._vehicles[vehicle_id]
         try:
-            vn, ve, vd = v.telemetry.frame.velocity_to_local(np.asarray(velocity_enu, dtype=float))
+            if type(velocity_enu) is np.ndarray and velocity_enu.shape == (3,):
+                # The planner's (3,) array: read once as floats, ENU -> NED as
+                # LocalFrame.velocity_to_local does (velocities need no origin).
+                e, n, u = velocity_enu.tolist()
+                vn, ve, vd = float(n), float(e), -float(u)
+            else:
+                vn, ve, vd = v.telemetry.frame.velocity_to_local(
+                    np.asarray(velocity_enu, dtype=float)
+                )
         except (TypeError, ValueError, IndexError) as e:
             log.warning("%s: set_velocity(%r) ignored: %s", vehicle_id, velocity_enu, e)
             return

@@ -21,6 +21,15 @@ PARAM_VALUE shows another value is sent again at once (that PARAM_VALUE may have
 way before the set arrived); when the answer to that resend still shows another value, the set
 fails with :class:`~links.base.CommandError` naming the value in force.
 
+Stale answers. Every request sent for a name (each resend too) is owed one PARAM_VALUE; the
+tracker keeps the send times of the answers still owed per name (forgotten after the policy's
+deadline: a lost answer never comes) and lets each PARAM_VALUE of that name pay the oldest.
+A PARAM_VALUE showing another value while more answers are still owed may answer an earlier
+request (a read resent under load whose answers arrive after the set went out): it neither
+fails the set nor triggers a resend. So a set succeeds once the vehicle reports the value set,
+within its retries and deadline, whatever stale answers arrive first; a set the vehicle keeps
+refusing fails at its deadline at the latest, naming the value it reported.
+
 Values. REAL32 travels as itself. Integer types travel as the autopilot encodes them: PX4
 bytewise (the integer's bytes in the float field, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE),
 ArduPilot and others as the float of the integer (``bytewise`` says which, per vehicle).
@@ -164,6 +173,7 @@ class _Request:
     first_sent: float = math.inf
     deadline: float = math.inf
     mismatch: ParamValue | None = None  # a set's answer showed another value
+    resent_on_mismatch: bool = False  # sent again at once for a mismatching answer
 
     @property
     def what(self) -> str:
@@ -194,6 +204,8 @@ class ParamTracker:
         self._bytewise = bytewise
         self._in_flight: dict[str, _Request] = {}
         self._waiting: dict[str, deque[_Request]] = {}
+        self._owed: dict[str, deque[float]] = {}  # name -> send times of unanswered requests
+        self.stale_answers = 0  # mismatching PARAM_VALUEs taken as answers to earlier requests
         self.sent = 0
         self.resent = 0
 
@@ -205,8 +217,34 @@ class ParamTracker:
         """Set parameter ``name`` to ``value`` (of MAV_PARAM_TYPE ``param_type``)."""
         self._submit(_Request(ticket, name, float(value), param_type), now)
 
+    def owes_answers(self) -> bool:
+        """Whether an answer to some request is still owed (see the module's note)."""
+        return bool(self._owed)
+
+    def wants(self, name: str) -> bool:
+        """Whether a PARAM_VALUE of ``name`` matters: a request is in flight, or an answer to
+        one is still owed."""
+        return name in self._in_flight or name in self._owed
+
+    def _pay(self, name: str, now: float) -> int:
+        """A PARAM_VALUE of ``name`` arrived: it pays the oldest owed answer; returns how many
+        answers are still owed (those older than the policy's deadline are forgotten)."""
+        owed = self._owed.get(name)
+        if owed is None:
+            return 0
+        horizon = now - self.policy.deadline_s - self.policy.max_wait_s
+        while owed and owed[0] < horizon:
+            owed.popleft()
+        if owed:
+            owed.popleft()
+        if not owed:
+            del self._owed[name]
+            return 0
+        return len(owed)
+
     def on_value(self, name: str, wire: float, param_type: int, now: float) -> None:
         """One PARAM_VALUE of the vehicle's autopilot."""
+        still_owed = self._pay(name, now)
         req = self._in_flight.get(name)
         if req is None or not req.sends:
             return
@@ -214,10 +252,17 @@ class ParamTracker:
         if req.value is None or _same(got.value, req.value, param_type):
             self._finish(req, None, got, now)
             return
-        if req.mismatch is None:
+        if still_owed:
+            # More answers are owed: this one may answer an earlier request (a read resent
+            # under load); wait for ours, within the retries and the deadline.
+            self.stale_answers += 1
+            req.mismatch = got
+            return
+        if not req.resent_on_mismatch:
             # Perhaps sent before our set arrived (a parameter list, someone else's read): ask
             # again at once; the answer to that says what is in force.
             req.mismatch = got
+            req.resent_on_mismatch = True
             self._send(req, now)
             return
         error = CommandError(
@@ -312,6 +357,7 @@ class ParamTracker:
         if req.sends >= policy.min_attempts and end > now:
             nxt = min(nxt, end)
         req.deadline = nxt
+        self._owed.setdefault(req.name, deque()).append(now)
         wire = 0.0
         if req.value is not None:
             wire = encode_value(req.value, req.param_type, self._bytewise())

@@ -66,6 +66,7 @@ class VehicleState:
         self.rogues: set[tuple[Address, int]] = set()
         self.last_heard = -math.inf
         self.lost = False
+        self.trimmed: set[int] = set()  # message ids asked to stop (options.trim_streams)
         self.telemetry = TelemetryState(
             vehicle_id, _world_of(vehicle_id, options), inbound, options.offboard_lead_s
         )
@@ -156,13 +157,16 @@ class VehicleState:
 
     def _on_param_value(self, payload: bytes, now: float) -> bool:
         spec = self._param_value
-        if spec is None or not self.params.busy():
+        params = self.params
+        if spec is None or not (params.busy() or params.owes_answers()):
             return False
         v = spec.decode(payload)
         s = spec.slots
         raw = v[s["param_id"]]
         name = raw.split(b"\x00", 1)[0].decode("ascii", "replace")
-        self.params.on_value(name, float(v[s["param_value"]]), int(v[s["param_type"]]), now)
+        if not params.wants(name):
+            return False
+        params.on_value(name, float(v[s["param_value"]]), int(v[s["param_type"]]), now)
         return False
 
     def link_quality(self, now: float) -> float:

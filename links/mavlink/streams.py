@@ -15,6 +15,10 @@ doubling from ``timeout_s`` (and never shorter than 2.5 periods of the stream) u
 ``8 * timeout_s``, at most ``retries`` more times; then it is given up (logged and counted by
 the core). A refusal (UNSUPPORTED, DENIED, ...) ends a stream's requests: that autopilot will not
 stream it on request, and the vehicle is not failed for it.
+
+With the ``trim_streams`` option the core also asks each vehicle to stop every stream it drops
+unread (MAV_CMD_SET_MESSAGE_INTERVAL -1 on the first such message, once per handshake) and
+requests GLOBAL_POSITION_INT at 1 Hz (:mod:`links.mavlink.handshake`).
 """
 
 from __future__ import annotations

@@ -16,6 +16,8 @@ depend on the origin). A (0, 0) latitude/longitude is "not set" and ignored.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import math
 from collections.abc import Callable, Mapping
@@ -33,6 +35,24 @@ from links.mavlink.worldframe import WorldFrame
 __all__ = ["HOME_FALLBACK_S", "INBOUND_IDS", "Decoder", "RateMeter", "TelemetryState"]
 
 Decoder = Callable[[bytes, float], bool]  # (payload, receive time s) -> snapshot changed
+_array = np.array
+_new = object.__new__
+_TELEMETRY_FIELDS = (
+    "vehicle_id", "stamp_s", "received_s", "position", "velocity", "battery_v",
+    "battery_remaining", "armed", "mode", "landed", "link_quality", "autopilot",
+)
+
+
+@functools.cache
+def _plain_telemetry() -> bool:
+    """Whether :class:`VehicleTelemetry` is still a plain dataclass of exactly these fields
+    (no slots, no __post_init__): then a snapshot may be built by filling its __dict__."""
+    names = tuple(f.name for f in dataclasses.fields(VehicleTelemetry))
+    return (
+        names == _TELEMETRY_FIELDS
+        and "__slots__" not in VehicleTelemetry.__dict__
+        and not hasattr(VehicleTelemetry, "__post_init__")
+    )
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +97,9 @@ class RateMeter:
         self._counts = [0] * self._n
         self._current: int | None = None
         self._first: int | None = None
+        # The rate changes only when a bucket completes: cached for the bucket it was asked in.
+        self._cached_b: int | None = None
+        self._cached: float | None = None
 
     def add(self, now: float) -> None:
         b = int(now // self.BUCKET_S)
@@ -90,6 +113,8 @@ class RateMeter:
             else:
                 return  # the clock went backwards: ignore the sample
             self._current = b
+        if b != self._cached_b:
+            self._cached_b = None  # (only a sample in the asked bucket leaves the rate as it is)
         self._counts[b % self._n] += 1
 
     def rate(self, now: float) -> float | None:
@@ -97,6 +122,8 @@ class RateMeter:
         if self._first is None or self._current is None:
             return None
         b = int(now // self.BUCKET_S)
+        if b == self._cached_b:
+            return self._cached
         start = max(self._first + 1, b - self.WINDOW)
         if b <= start:
             return None
@@ -105,7 +132,10 @@ class RateMeter:
         for k in range(start, b):
             if cur - self._n < k <= cur:
                 total += self._counts[k % self._n]
-        return total / ((b - start) * self.BUCKET_S)
+        rate = total / ((b - start) * self.BUCKET_S)
+        if b > cur:  # every bucket counted is complete: nothing can change this value
+            self._cached_b, self._cached = b, rate
+        return rate
 
 
 class TelemetryState:
@@ -134,6 +164,7 @@ class TelemetryState:
         self.vehicle_id = vehicle_id
         self.world = world
         self.frame = LocalFrame()
+        self._origin: tuple[float, ...] = (0.0, 0.0, 0.0)  # frame.origin_enu as floats, m
         self.placed = False
         self.notices: list[tuple[LinkEvent, str]] = []
         self.origin_source: str | None = None  # what the world frame was told, for diagnosis
@@ -142,6 +173,11 @@ class TelemetryState:
         self._first_home_s: float | None = None
         self._home_pending = False  # a HOME_POSITION origin not yet told to the world frame
         self._home_reported = False
+        # The last HOME_POSITION / GPS_GLOBAL_ORIGIN payload and what it gave (both are
+        # streamed unchanged: decoded and converted once).
+        self._home_key: tuple | None = None
+        self._gps_key: tuple | None = None
+        self._gps_origin: Geodetic | None = None
         self._in = inbound
         self._offboard_lead_s = offboard_lead_s
         self.strategy: AutopilotStrategy | None = None
@@ -180,20 +216,28 @@ class TelemetryState:
         }
 
     def snapshot(self, link_quality: float) -> VehicleTelemetry:
-        return VehicleTelemetry(
-            vehicle_id=self.vehicle_id,
-            stamp_s=self.stamp_s,
-            received_s=self.received_s,
-            position=self.position,
-            velocity=self.velocity,
-            battery_v=self.battery_v,
-            battery_remaining=self.battery_remaining,
-            armed=self.armed,
-            mode=self.mode,
-            landed=self.landed,
-            link_quality=link_quality,
-            autopilot=self.strategy.name if self.strategy else "unknown",
-        )
+        fields = {
+            "vehicle_id": self.vehicle_id,
+            "stamp_s": self.stamp_s,
+            "received_s": self.received_s,
+            "position": self.position,
+            "velocity": self.velocity,
+            "battery_v": self.battery_v,
+            "battery_remaining": self.battery_remaining,
+            "armed": self.armed,
+            "mode": self.mode,
+            "landed": self.landed,
+            "link_quality": link_quality,
+            "autopilot": self.strategy.name if self.strategy else "unknown",
+        }
+        if not _plain_telemetry():
+            return VehicleTelemetry(**fields)
+        # The frozen dataclass's __init__ sets each field through object.__setattr__ (about
+        # 10 us); a snapshot is built per position sample of every vehicle, so its __dict__
+        # is filled at once instead: the same object (fields, eq, hash, repr; the tests check).
+        snap = _new(VehicleTelemetry)
+        snap.__dict__.update(fields)
+        return snap
 
     def on_heartbeat(self, payload: bytes, now: float) -> bool:
         spec = self._in[MSG.MAVLINK_MSG_ID_HEARTBEAT]
@@ -209,11 +253,13 @@ class TelemetryState:
         strategy = self.identity.strategy
         if not own or strategy is None:
             return False
+        mode = strategy.mode_name(base_mode, v[s["custom_mode"]])
+        changed = strategy is not self.strategy or armed != self.armed or mode != self.mode
         self.strategy = strategy
         self.heartbeat_s = now
         self.armed = armed
-        self.mode = strategy.mode_name(base_mode, v[s["custom_mode"]])
-        return True
+        self.mode = mode
+        return changed
 
     def on_local_position(self, payload: bytes, now: float) -> bool:
         if len(payload) < 28:
@@ -224,9 +270,13 @@ class TelemetryState:
             return False
         if not self.placed:
             self._try_place(now, (y, x, -z))
-        self.position = self.frame.position_to_world(x, y, z) if self.placed else None
+        if self.placed:
+            ox, oy, oz = self._origin  # (NED -> ENU here, as LocalFrame.position_to_world)
+            self.position = _array((ox + y, oy + x, oz - z))
+        else:
+            self.position = None
         if math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz):
-            self.velocity = self.frame.velocity_to_world(vx, vy, vz)
+            self.velocity = _array((vy, vx, -vz))  # as LocalFrame.velocity_to_world
         else:
             self.velocity = None
         self.stamp_s = t_ms * 1e-3
@@ -239,6 +289,7 @@ class TelemetryState:
         v = spec.decode(payload)
         mv = v[spec.slots["voltage_battery"]]
         remaining = v[spec.slots["battery_remaining"]]
+        before = (self.battery_v, self.battery_remaining)
         self.battery_v = mv / 1000.0 if mv != 0xFFFF else None
         self.battery_remaining = remaining / 100.0 if 0 <= remaining <= 100 else None
         prearm = MSG.MAV_SYS_STATUS_PREARM_CHECK
@@ -249,7 +300,7 @@ class TelemetryState:
         else:
             self.prearm_ok = None
         self.sys_status_s = now
-        return True
+        return (self.battery_v, self.battery_remaining) != before
 
     def on_battery_status(self, payload: bytes, now: float) -> bool:
         spec = self._in[MSG.MAVLINK_MSG_ID_BATTERY_STATUS]
@@ -257,6 +308,7 @@ class TelemetryState:
         s = spec.slots
         if v[s["id"]] != 0:
             return False  # only the main battery
+        before = (self.battery_v, self.battery_remaining)
         cells = [c for c in v[s["voltages"] : s["voltages"] + 10] if c != 0xFFFF]
         cells += [c for c in v[s["voltages_ext"] : s["voltages_ext"] + 4] if c not in (0, 1)]
         if cells:
@@ -264,7 +316,7 @@ class TelemetryState:
         remaining = v[s["battery_remaining"]]
         if 0 <= remaining <= 100:
             self.battery_remaining = remaining / 100.0
-        return True
+        return (self.battery_v, self.battery_remaining) != before
 
     def on_extended_sys_state(self, payload: bytes, now: float) -> bool:
         spec = self._in[MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE]
@@ -287,6 +339,12 @@ class TelemetryState:
         self.home_amsl_m = v[s["altitude"]] / 1000.0
         lat, lon = v[s["latitude"]], v[s["longitude"]]
         x, y, z = v[s["x"]], v[s["y"]], v[s["z"]]
+        key = (lat, lon, v[s["altitude"]], x, y, z)
+        if key == self._home_key and self._home_origin is not None:
+            # The same home again (it is streamed): the origin derived from it stands.
+            self._home_pending = True
+            self._home_fallback(now)
+            return False
         if (lat, lon) == (0, 0) or not all(math.isfinite(c) for c in (x, y, z)):
             return False  # home not set, or not placeable in the local frame
         try:
@@ -297,6 +355,7 @@ class TelemetryState:
         # The origin is home minus home's local position (NED -> ENU), in home's tangent plane.
         olat, olon, oalt = geodetic_of(np.array((-y, -x, z)), home)
         self._home_origin = Geodetic(float(olat), float(olon), float(oalt))
+        self._home_key = key
         if self._first_home_s is None:
             self._first_home_s = now
         self._home_pending = True
@@ -309,11 +368,16 @@ class TelemetryState:
         s = spec.slots
         if (v[s["latitude"]], v[s["longitude"]]) == (0, 0):
             return False  # origin not set yet
+        key = (v[s["latitude"]], v[s["longitude"]], v[s["altitude"]])
+        if key == self._gps_key and self._gps_origin is not None:
+            self._report(self._gps_origin, "GPS_GLOBAL_ORIGIN")  # the same origin: streamed
+            return False
         try:
             origin = Geodetic.from_mavlink(v[s["latitude"]], v[s["longitude"]], v[s["altitude"]])
         except ValueError as e:
             log.warning("%s: GPS_GLOBAL_ORIGIN ignored: %s", self.vehicle_id, e)
             return False
+        self._gps_key, self._gps_origin = key, origin
         if not self._gps_origin_seen and self._home_reported and self._home_origin is not None:
             ho = self._home_origin
             moved = float(np.linalg.norm(enu_of(origin.lat_deg, origin.lon_deg, origin.alt_m, ho)))
@@ -353,6 +417,7 @@ class TelemetryState:
         if placed is None:
             return
         self.frame = LocalFrame(placed.origin_enu)
+        self._origin = tuple(float(c) for c in self.frame.origin_enu)
         self.placed = True
         if placed.how:
             o = placed.origin_enu

@@ -27,6 +27,7 @@ from types import ModuleType
 from typing import Protocol
 
 from links.mavlink.options import Endpoint
+from links.mavlink.udpsock import DrainingUdp
 
 __all__ = [
     "AddressInUse",
@@ -49,6 +50,8 @@ UDP_RCVBUF = 1 << 20
 
 class Receiver(Protocol):
     def datagram_received(self, data: bytes, addr: Address) -> None: ...
+
+    # Optional: ``datagrams_received(batch)``, several (data, addr) read in one wake-up.
 
     def stream_received(self, data: bytes, addr: Address) -> None: ...
 
@@ -113,6 +116,7 @@ class _UdpBase(Transport):
         super().__init__()
         self.endpoint = endpoint
         self._transport: asyncio.DatagramTransport | None = None
+        self._fast: DrainingUdp | None = None
         self._sock: socket.socket | None = None
 
     async def _open_socket(self, receiver: Receiver, family: int, bind: tuple) -> None:
@@ -134,12 +138,25 @@ class _UdpBase(Transport):
                 ) from None
             raise
         loop = asyncio.get_running_loop()
+        self._sock = sock
+        try:
+            # Every waiting datagram per wake-up (links.mavlink.udpsock); asyncio's own
+            # transport where the loop cannot watch a socket (a proactor loop).
+            self._fast = DrainingUdp(loop, sock, receiver)
+            return
+        except NotImplementedError:
+            self._fast = None
         self._transport, _ = await loop.create_datagram_endpoint(
             lambda: _DatagramProtocol(receiver), sock=sock
         )
-        self._sock = sock
 
     def _sendto(self, data: bytes, addr: tuple) -> bool:
+        fast = self._fast
+        if fast is not None:
+            errors = fast.send_errors
+            ok = fast.sendto(data, addr)
+            self.send_errors += fast.send_errors - errors
+            return ok
         t = self._transport
         if t is None or t.is_closing():
             return False
@@ -156,6 +173,9 @@ class _UdpBase(Transport):
         return self._sock.getsockname() if self._sock is not None else None
 
     async def close(self) -> None:
+        if self._fast is not None:
+            self._fast.close()
+            self._fast = None
         if self._transport is not None:
             self._transport.close()
             self._transport = None

@@ -202,6 +202,8 @@ class WorldFrame:
         if used is None:
             self._reported[vehicle_id] = origin
             return None
+        if origin == used:  # the origin in use, streamed again
+            return None
         moved = float(np.linalg.norm(enu_of(origin.lat_deg, origin.lon_deg, origin.alt_m, used)))
         if moved <= self.tolerance_m:
             return None

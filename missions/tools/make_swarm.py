@@ -21,7 +21,8 @@ __all__ = ["main", "swarm_mission"]
 
 def swarm_mission(n: int = 1000, groups: int = 4, base_port: int = 14600, *,
                   columns: int = 50, spacing: float = 1.0, control_hz: float = 10.0,
-                  v_max: float = 1.0, name: str = "swarm1000", host: str = "127.0.0.1") -> str:
+                  v_max: float = 1.0, name: str = "swarm1000", host: str = "127.0.0.1",
+                  latency_s: float = 0.05, latency_jitter_s: float = 0.05) -> str:
     """The mission file's text (YAML). ``n`` must divide into ``groups`` of at most 254."""
     if n % groups or n // groups > 254:
         raise ValueError(f"{n} vehicles do not split into {groups} groups of at most 254")
@@ -63,6 +64,9 @@ def swarm_mission(n: int = 1000, groups: int = 4, base_port: int = 14600, *,
         "  timeout_s: 600",
         f"control: {{rate_hz: {control_hz:g}}}",
         "timeouts: {connect_s: 120, vehicle_lost_s: 2.0, takeoff_s: 120, land_s: 120}",
+        # Set points go planner -> router -> gcs link -> UDP -> vehicle: the filter allows for
+        # that path's delay and its spread (docs/safety.md).
+        f"safety: {{latency_s: {latency_s:g}, latency_jitter_s: {latency_jitter_s:g}}}",
     ]
     return "\n".join(lines) + "\n"
 

@@ -5,6 +5,11 @@ dialect). UDP datagrams are parsed one at a time: a datagram that leaves a parti
 (garbage that looked like a frame start) resets the parser, so it cannot swallow the next one.
 A TCP byte stream (:class:`StreamParser`) keeps a partial frame for the next read instead, and
 counts the garbage bytes it skips.
+
+With ``fast`` (the default) both sides skip pymavlink's per-byte Python checksum and its header
+objects (:mod:`.fastframe`): unsigned frames are packed, and datagrams of nothing but unsigned
+well-formed frames decoded, by an exact re-implementation; signed frames, garbage and anything
+unusual still go through pymavlink. ``fast=False`` is the old path (benchmarks compare the two).
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .fastframe import decode_unsigned, frame_v2, payload_of
+from .fasttelemetry import PackedMessage
 from .signing import VehicleSigning
 
 __all__ = ["DatagramParser", "ParseCounters", "StreamParser", "VehicleEncoder"]
@@ -29,17 +36,47 @@ class VehicleEncoder:
         system_id: int,
         component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
         signing: VehicleSigning | None = None,
+        *,
+        fast: bool = True,
     ) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.system_id = system_id
+        self.component_id = component_id
         self.signing = signing
+        self.fast = fast
 
-    def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+    def _unsigned(self) -> bool:
+        return self.fast and (self.signing is None or self.signing.state is None)
+
+    def encode(self, msg: mavlink.MAVLink_message | PackedMessage) -> bytes:
+        if isinstance(msg, PackedMessage):
+            return self.encode_payload(msg.get_msgId(), msg.crc_extra, msg.payload())
+        if self._unsigned():
+            return self.encode_payload(msg.get_msgId(), msg.crc_extra, payload_of(msg))
         if self.signing is not None:
             self.signing.configure(self._mav)
         buf = msg.pack(self._mav)
         # pack() takes the sequence number but only send() advances it; we never send().
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(buf)
+
+    def encode_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+        """The frame of an already packed payload (full length, wire field order): framed
+        here when unsigned, else decoded and handed to pymavlink's signer."""
+        if not self._unsigned():
+            return self.encode(_message_of(msg_id, crc_extra, payload))
+        seq = self._mav.seq
+        self._mav.seq = (seq + 1) % 256
+        return frame_v2(msg_id, crc_extra, payload, seq, self.system_id, self.component_id)
+
+
+def _message_of(msg_id: int, crc_extra: int, payload: bytes) -> mavlink.MAVLink_message:
+    """The pymavlink message whose payload is ``payload`` (for the signed path)."""
+    frame = frame_v2(msg_id, crc_extra, payload, 0, 0, 0)
+    msgs = decode_unsigned(frame)
+    if not msgs:
+        raise ValueError(f"cannot decode a payload of message {msg_id}")
+    return msgs[0]
 
 
 @dataclass
@@ -56,8 +93,9 @@ class ParseCounters:
 class DatagramParser:
     """Parses one UDP datagram at a time into messages; never raises on bad input."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, fast: bool = True) -> None:
         self.counters = ParseCounters()
+        self.fast = fast
         self._mav = self._fresh()
 
     @staticmethod
@@ -68,6 +106,11 @@ class DatagramParser:
 
     def feed(self, datagram: bytes) -> list[mavlink.MAVLink_message]:
         """All well-formed, known messages in ``datagram`` (bad frames counted and dropped)."""
+        if self.fast and self._mav.buf_len() == 0:
+            quick = decode_unsigned(datagram)
+            if quick is not None:
+                self.counters.messages += len(quick)
+                return quick
         try:
             parsed = self._mav.parse_buffer(datagram) or []
         except Exception:  # pymavlink raises on some malformed frames even when robust

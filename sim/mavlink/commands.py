@@ -66,9 +66,9 @@ def handle_message(v: Px4Vehicle, msg: M.MAVLink_message, now: float, truth: Tru
         return []
     target_system = getattr(msg, "target_system", 0)
     target_component = getattr(msg, "target_component", 0)
-    any_component = getattr(msg, "command", None) in ANY_COMPONENT_COMMANDS
     if target_system not in (0, v.system_id) or (
-        target_component not in (0, v.component_id) and not any_component
+        target_component not in (0, v.component_id)
+        and getattr(msg, "command", None) not in ANY_COMPONENT_COMMANDS
     ):
         v.counters.not_for_me += 1
         return []

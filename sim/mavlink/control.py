@@ -94,7 +94,11 @@ class ControlTargets:
     ) -> None:
         """Replace vehicle ``i``'s set points; omitted vectors mean none (NaN / zero)."""
         self.position[i] = np.nan if position is None else position
-        self.velocity[i] = 0.0 if velocity is None else np.nan_to_num(velocity)
+        if velocity is None:
+            self.velocity[i] = 0.0
+        else:  # nan_to_num, which costs more than the check, only where it changes something
+            vel = np.asarray(velocity)
+            self.velocity[i] = vel if np.isfinite(vel).all() else np.nan_to_num(vel)
         self.accel[i] = np.nan if accel is None else accel
         self.yaw[i] = yaw
         self.yaw_rate[i] = yaw_rate if math.isfinite(yaw_rate) else 0.0

@@ -13,6 +13,11 @@ PX4's default streams) or ``"ardupilot"`` (:class:`~sim.mavlink.apvehicle.ArduCo
 nothing streamed but HEARTBEAT until asked). Frames: the plant and ``positions`` are world ENU;
 each vehicle reports from its own EKF origin (``ekf_origins``, default its start position,
 plus ``origin_noise_m`` of seeded Gaussian noise per axis), as real firmware does.
+
+``fast`` (default True): the vehicles' truth is computed for all of them once per plant state,
+and ``advance(now, packed=True)`` builds the frequent streams for all due vehicles at once
+(:mod:`.fasttelemetry`); the values are the same as ``fast=False`` computes one by one
+(tests/sim/test_sim_fastpath_core.py flies both in lockstep and compares every frame).
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from .apvehicle import AP_DEFAULT_RATES_HZ, ArduCopterVehicle
 from .commands import handle_message
 from .control import ControlGains, ControlTargets, control
 from .coordinates import GeoOrigin
+from .fasttelemetry import FAST_STREAMS, GEO_STREAMS, GeoCache, TickTelemetry
 from .params import ParamTable
 from .physics import BatteryParams, Plant, PlantState, battery_voltage
 from .telemetry import DEFAULT_RATES_HZ, STREAM_IDS, Snapshot, build, snapshot
@@ -56,6 +62,38 @@ class CoreCounters:
 
     physics_steps: int = 0
     skipped_s: float = 0.0
+
+
+_new_truth = object.__new__
+
+
+class _TruthRows:
+    """One plant state's truth for all vehicles as Python values (rows of private copies)."""
+
+    def __init__(self, state: PlantState, plant: Plant) -> None:
+        self.state = state
+        remaining = state.charge_ah / plant.battery.capacity_ah
+        volts = battery_voltage(remaining, state.current_a, plant.battery)
+        self.remaining: list[float] = remaining.tolist()
+        self.voltage: list[float] = volts.tolist()
+        self.yaw: list[float] = state.yaw.tolist()
+        self.on_ground: list[bool] = np.asarray(
+            plant.touching(state.position[:, 2], state.velocity[:, 2])).tolist()
+        self.position: list[np.ndarray] = list(state.position.copy())
+        self.velocity: list[np.ndarray] = list(state.velocity.copy())
+        self._truths: list[Truth | None] = [None] * len(self.yaw)
+
+    def truth(self, i: int) -> Truth:
+        """Vehicle ``i``'s truth (one frozen object per state: nobody changes it)."""
+        t = self._truths[i]
+        if t is None:
+            # Truth's own __init__ sets each field through object.__setattr__ (it is frozen);
+            # filling its __dict__ in one go makes the same object at a third of the cost.
+            t = self._truths[i] = _new_truth(Truth)
+            t.__dict__.update(
+                position=self.position[i], velocity=self.velocity[i], yaw=self.yaw[i],
+                on_ground=self.on_ground[i], remaining=self.remaining[i], voltage=self.voltage[i])
+        return t
 
 
 class SwarmCore:
@@ -85,6 +123,7 @@ class SwarmCore:
         origin_noise_m: float = 0.0,
         origin_seed: int = 0,
         prearm_report_s: float = 30.0,
+        fast: bool = True,
     ) -> None:
         pos = np.array(positions, dtype=float).reshape(-1, 3)
         n = pos.shape[0]
@@ -103,6 +142,9 @@ class SwarmCore:
         if not (physics_hz > 0 and telemetry_hz > 0 and logic_hz > 0):
             raise ValueError("physics_hz, telemetry_hz and logic_hz must be positive")
         self.n = n
+        self.fast = fast
+        self._rows: _TruthRows | None = None
+        self._geo = GeoCache()
         self.system_ids = ids
         self.origin = origin or GeoOrigin()
         self.boot_s = start_s
@@ -184,6 +226,8 @@ class SwarmCore:
 
     def truth(self, i: int) -> Truth:
         """Vehicle ``i`` as the plant has it now."""
+        if self.fast:
+            return self._truth_rows().truth(i)
         s = self.state
         z, vz = s.position[i, 2], s.velocity[i, 2]
         remaining = float(s.charge_ah[i] / self.plant.battery.capacity_ah)
@@ -197,6 +241,15 @@ class SwarmCore:
             voltage=float(volts[0]),
         )
 
+    def _truth_rows(self) -> _TruthRows:
+        """Every vehicle's truth for the present plant state, computed once per state (the
+        plant steps at most once per tick; messages and the logic loop read it many times).
+        Element for element the same arithmetic as the one-vehicle computation."""
+        rows = self._rows
+        if rows is None or rows.state is not self.state:
+            rows = self._rows = _TruthRows(self.state, self.plant)
+        return rows
+
     # ----------------------------------------------------------------- driving
 
     def receive(
@@ -205,8 +258,14 @@ class SwarmCore:
         """Vehicle ``i``'s replies to ``msg`` arriving at ``now``."""
         return self._handle(self.vehicles[i], msg, now, self.truth(i))
 
-    def advance(self, now: float) -> list[tuple[int, mavlink.MAVLink_message]]:
-        """Step physics to ``now``, run the vehicles' logic, return the telemetry due."""
+    def advance(
+        self, now: float, packed: bool = False
+    ) -> list[tuple[int, mavlink.MAVLink_message]]:
+        """Step physics to ``now``, run the vehicles' logic, return the telemetry due.
+
+        ``packed``: the frequent streams come as
+        :class:`~sim.mavlink.fasttelemetry.PackedMessage` (struct and values, no pymavlink
+        object; what a sender packs faster), the rest as pymavlink messages."""
         dt = self.plant.dt
         steps = int((now - self._t_phys) / dt + 1e-9)
         if steps > self._max_steps:
@@ -221,8 +280,15 @@ class SwarmCore:
         self.counters.physics_steps += steps
         out: list[tuple[int, mavlink.MAVLink_message]] = []
         if now >= self._next_logic:
-            for i, vehicle in enumerate(self.vehicles):
-                out.extend((i, m) for m in vehicle.update(now, self.truth(i)))
+            if self.fast:
+                truth = self._truth_rows().truth
+                for i, vehicle in enumerate(self.vehicles):
+                    said = vehicle.update(now, truth(i))
+                    if said:
+                        out.extend((i, m) for m in said)
+            else:
+                for i, vehicle in enumerate(self.vehicles):
+                    out.extend((i, m) for m in vehicle.update(now, self.truth(i)))
             self._next_logic += self._logic_period
             if self._next_logic <= now:
                 self._next_logic = now + self._logic_period
@@ -230,10 +296,13 @@ class SwarmCore:
         if due.any():
             snap = self._snapshot(now)
             rows, cols = np.nonzero(due)
-            for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
-                msg = build(STREAM_IDS[k], self.vehicles[i], snap, i, now)
-                if msg is not None:
-                    out.append((i, msg))
+            if packed:
+                out.extend(self._packed_telemetry(snap, rows.tolist(), cols.tolist(), now))
+            else:
+                for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
+                    msg = build(STREAM_IDS[k], self.vehicles[i], snap, i, now)
+                    if msg is not None:
+                        out.append((i, msg))
             # Keep each stream's schedule through short stalls (one message per tick catches
             # up), so the average rate holds; after a long stall, start afresh from now.
             interval = self._interval[rows, cols]
@@ -241,6 +310,32 @@ class SwarmCore:
             late = nxt <= now - CATCH_UP_S
             nxt[late] = now + interval[late]
             self._next_due[rows, cols] = nxt
+        return out
+
+    def _packed_telemetry(
+        self, snap: Snapshot, rows: list[int], cols: list[int], now: float
+    ) -> list[tuple[int, Any]]:
+        """The due (row, stream) pairs' messages in the same order as ``build`` one by one
+        gives them; the fast streams built per stream for all their due rows at once."""
+        tick = TickTelemetry(snap, self.vehicles, now)
+        groups: dict[int, list[int]] = {}
+        for i, k in zip(rows, cols, strict=True):
+            if STREAM_IDS[k] in FAST_STREAMS:
+                groups.setdefault(k, []).append(i)
+        built = {k: iter(tick.messages(STREAM_IDS[k], rs)) for k, rs in groups.items()}
+        out: list[tuple[int, Any]] = []
+        for i, k in zip(rows, cols, strict=True):
+            it = built.get(k)
+            msg_id = STREAM_IDS[k]
+            if it is not None:
+                msg = next(it)
+            elif msg_id in GEO_STREAMS:
+                v = self.vehicles[i]
+                msg = self._geo.message(msg_id, v, snap.time_usec) if v.origin_set(now) else None
+            else:
+                msg = build(msg_id, self.vehicles[i], snap, i, now)
+            if msg is not None:
+                out.append((i, msg))
         return out
 
     def _snapshot(self, now: float) -> Snapshot:

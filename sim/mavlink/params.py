@@ -119,6 +119,7 @@ class ParamTable:
         self._order = [spec.name for spec in self.SPECS]
         self._values = {spec.name: float(spec.default) for spec in self.SPECS}
         self._values[self.SYSTEM_ID] = float(system_id)
+        self.version = 0  # counts changes, so readers can cache what they derive from values
         for name, value in (overrides or {}).items():
             if name not in self._specs:
                 raise KeyError(f"unknown parameter {name!r}; known: {', '.join(self._order)}")
@@ -149,6 +150,7 @@ class ParamTable:
         if spec is None or name in self.READ_ONLY or not math.isfinite(value):
             return False
         self._values[name] = self._clamp(spec, value)
+        self.version += 1
         return True
 
     @staticmethod

@@ -53,11 +53,20 @@ class Setpoint:
     @property
     def moves(self) -> bool:
         """True if it sets any position, velocity or acceleration component."""
+        known = self.__dict__.get("_moves")  # the fast parser knows it already
+        if known is not None:
+            return bool(known)
         return bool(
             np.isfinite(self.position).any()
             or np.isfinite(self.velocity).any()
             or np.isfinite(self.accel).any()
         )
+
+    @property
+    def has_accel(self) -> bool:
+        """True if it sets any acceleration component."""
+        known = self.__dict__.get("_has_accel")
+        return bool(known) if known is not None else bool(np.isfinite(self.accel).any())
 
 
 def _masked(
@@ -80,6 +89,61 @@ def _rotate_body(v_frd: np.ndarray, yaw_enu: float) -> np.ndarray:
     return np.array([c * f - s * r, s * f + c * r, v_frd[2]])
 
 
+def _masked3(x: float, y: float, z: float, mask: int, bits: tuple[int, int, int]) -> list[float]:
+    """``_masked`` in plain floats (the same values)."""
+    out = [float(x), float(y), float(z)]
+    for k, bit in enumerate(bits):
+        if mask & bit or not math.isfinite(out[k]):
+            out[k] = math.nan
+    return out
+
+
+_ALL_ACC = sum(_ACC_BITS)
+
+
+def _local_ned(
+    msg: mavlink.MAVLink_set_position_target_local_ned_message,
+    mask: int,
+    now: float,
+    ekf_origin: np.ndarray | None,
+) -> Setpoint:
+    """MAV_FRAME_LOCAL_NED (the common case) in plain float arithmetic: element for element the
+    numpy path's operations (NED -> ENU swaps x/y and negates z, then the origin is added)."""
+    px, py, pz = _masked3(msg.x, msg.y, msg.z, mask, _POS_BITS)
+    vx, vy, vz = _masked3(msg.vx, msg.vy, msg.vz, mask, _VEL_BITS)
+    acc_mask = mask | _ALL_ACC if mask & _FORCE_BIT else mask
+    ax, ay, az = _masked3(msg.afx, msg.afy, msg.afz, acc_mask, _ACC_BITS)
+    if ekf_origin is None:
+        b0 = b1 = b2 = 0.0
+    else:
+        b0, b1, b2 = np.asarray(ekf_origin, dtype=float).tolist()
+    yaw = math.nan
+    if not mask & _YAW_BIT and math.isfinite(msg.yaw):
+        yaw = _yaw_from_heading(float(msg.yaw))
+    yaw_rate = math.nan
+    if not mask & _YAW_RATE_BIT and math.isfinite(msg.yaw_rate):
+        yaw_rate = -float(msg.yaw_rate)
+    sp = Setpoint(position=np.array([py + b0, px + b1, -pz + b2]),
+                  velocity=np.array([vy, vx, -vz]), accel=np.array([ay, ax, -az]),
+                  yaw=yaw, yaw_rate=yaw_rate, received_s=now)
+    isfinite = math.isfinite
+    has_accel = isfinite(ax) or isfinite(ay) or isfinite(az)
+    moves = has_accel or any(isfinite(v) for v in (px, py, pz, vx, vy, vz))
+    object.__setattr__(sp, "_has_accel", has_accel)  # frozen: set once, here
+    object.__setattr__(sp, "_moves", moves)
+    return sp
+
+
+_HALF_PI = math.pi / 2
+_TWO_PI = 2 * math.pi
+
+
+def _yaw_from_heading(heading: float) -> float:
+    """``coordinates.yaw_from_heading`` on a float: the same IEEE operations (float ``%`` and
+    numpy's remainder agree: fmod, then the divisor's sign)."""
+    return (_HALF_PI - heading + math.pi) % _TWO_PI - math.pi
+
+
 def parse_local_ned(
     msg: mavlink.MAVLink_set_position_target_local_ned_message,
     yaw_enu: float,
@@ -95,6 +159,8 @@ def parse_local_ned(
     """
     mask = int(msg.type_mask)
     frame = int(msg.coordinate_frame)
+    if frame == mavlink.MAV_FRAME_LOCAL_NED and here is None:
+        return _local_ned(msg, mask, now, ekf_origin)
     pos = _masked((msg.x, msg.y, msg.z), mask, _POS_BITS)
     vel = _masked((msg.vx, msg.vy, msg.vz), mask, _VEL_BITS)
     # A force set point is not an acceleration this model can follow: ignore it.

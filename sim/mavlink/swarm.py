@@ -11,6 +11,13 @@ sends to the configured GCS address. Port 0 means "let the OS choose" for the lo
 Frames from one socket in one tick go out batched into datagrams of at most ~1.4 kB, as PX4's
 MAVLink module batches its send buffer. Garbage datagrams are counted and dropped.
 
+Receiving (``drain=True``, the default): each socket is a non-blocking socket watched by
+``loop.add_reader``; one wake-up reads every waiting datagram (up to :data:`MAX_BURST`), so a
+ground station's burst of one set point per vehicle costs one event-loop turn, not one per
+datagram as asyncio's datagram transport does. Sends go straight to ``sendto``; a full send
+buffer or an ICMP error from a peer that went away is counted (``send_errors``), never raised.
+``drain=False`` (or a loop without ``add_reader``) keeps asyncio's datagram transport.
+
 Signing (``signing_keys``, :mod:`.signing`): a vehicle with a key signs what it sends and acts
 only on frames that pass the link's own rules; it learns where the ground station is only from
 frames it accepted, so an unsigned or forged datagram cannot redirect its telemetry.
@@ -22,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import socket
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,6 +51,8 @@ __all__ = ["Endpoint", "SimSwarm", "SwarmCounters", "port_plan"]
 
 log = logging.getLogger(__name__)
 MAX_DATAGRAM = 1400
+MAX_BURST = 512  # datagrams read per wake-up at most; the rest wait for the next loop turn
+RECV_SIZE = 65536
 
 
 @dataclass(frozen=True)
@@ -89,18 +99,94 @@ def port_plan(
     return gcs, local
 
 
+async def _bind_udp(host: str, port: int) -> socket.socket:
+    """A bound, non-blocking UDP socket on ``host:port``, resolved as
+    ``loop.create_datagram_endpoint(local_addr=...)`` does: the first address that binds, else
+    the first address's error."""
+    loop = asyncio.get_running_loop()
+    infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    errors: list[OSError] = []
+    for family, kind, proto, _, address in infos:
+        sock = None
+        try:
+            sock = socket.socket(family, kind, proto)
+            sock.setblocking(False)
+            sock.bind(address)
+        except OSError as exc:
+            if sock is not None:
+                sock.close()
+            errors.append(exc)
+            continue
+        return sock
+    if errors:
+        raise errors[0]
+    raise OSError("getaddrinfo returned empty list")
+
+
 class _Socket(asyncio.DatagramProtocol):
-    """One bound UDP socket and the vehicles (rows) behind it."""
+    """One bound UDP socket and the vehicles (rows) behind it: either a raw non-blocking socket
+    drained by ``loop.add_reader`` (``sock``) or asyncio's datagram transport (``transport``)."""
 
     def __init__(self, swarm: SimSwarm, rows: list[int], remote: tuple[str, int] | None) -> None:
         self.swarm = swarm
         self.rows = rows
         self.remote = remote
-        self.parser = DatagramParser()
+        self.parser = DatagramParser(fast=swarm.fast)
         self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+
+    def attach(self, loop: asyncio.AbstractEventLoop, sock: socket.socket) -> None:
+        """Serve ``sock`` (bound, non-blocking; owned from now on). NotImplementedError if the
+        loop cannot watch file descriptors (the caller then closes ``sock``)."""
+        loop.add_reader(sock.fileno(), self._readable)
+        self.sock, self._loop = sock, loop
+
+    def _readable(self) -> None:
+        """Read every waiting datagram (up to MAX_BURST) and handle each as it comes."""
+        sock = self.sock
+        if sock is None:
+            return
+        recv = sock.recvfrom
+        handle = self.datagram_received
+        for _ in range(MAX_BURST):
+            try:
+                data, addr = recv(RECV_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                # A pending ICMP error (a peer that went away) surfaces here; it is consumed
+                # by this call, so go on reading what is behind it.
+                self.swarm.counters.send_errors += 1
+                continue
+            handle(data, addr)
+            if self.sock is None:  # closed while handling
+                return
+
+    def sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        """Send one datagram; OSError (full buffer, unreachable peer) is the caller's to count."""
+        if self.sock is not None:
+            self.sock.sendto(data, addr)
+        elif self.transport is not None:
+            self.transport.sendto(data, addr)
+        else:
+            raise OSError("socket closed")
+
+    @property
+    def is_open(self) -> bool:
+        return self.sock is not None or self.transport is not None
+
+    def close(self) -> None:
+        sock, self.sock = self.sock, None
+        if sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(sock.fileno())
+            sock.close()
+        if self.transport is not None:
+            self.transport.close()
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         try:
@@ -116,6 +202,8 @@ class _Socket(asyncio.DatagramProtocol):
 
     @property
     def local_port(self) -> int:
+        if self.sock is not None:
+            return int(self.sock.getsockname()[1])
         assert self.transport is not None
         return int(self.transport.get_extra_info("sockname")[1])
 
@@ -136,6 +224,9 @@ class SimSwarm(SwarmControls):
 
     ``signing_keys``: one :class:`~links.mavlink.signing.SigningKey` (or None) per vehicle, or
     one for all; default: no vehicle signs until SETUP_SIGNING gives it a key.
+
+    ``drain``: read each socket's waiting datagrams in one wake-up (see the module doc); False
+    keeps asyncio's datagram transport (one datagram per event-loop turn).
     """
 
     def __init__(
@@ -154,12 +245,16 @@ class SimSwarm(SwarmControls):
         tick_hz: float | None = None,
         clock: Clock | None = None,
         signing_keys: Sequence[SigningKey | None] | None = None,
+        fast: bool = True,
+        drain: bool = True,
         **core_options: Any,
     ) -> None:
+        self.fast = fast
+        self.drain = drain
         self.clock: Clock = clock or LoopClock()
         self.core = SwarmCore(
             positions, system_ids, start_s=self.clock.now(), physics_hz=physics_hz,
-            telemetry_hz=telemetry_hz, **core_options,
+            telemetry_hz=telemetry_hz, fast=fast, **core_options,
         )
         n = self.core.n
         if gcs_ports is not None and len(gcs_ports) != (1 if shared_port else n):
@@ -184,7 +279,7 @@ class SimSwarm(SwarmControls):
                              f"got {len(keys)}")
         self.signing = [VehicleSigning(k) for k in keys]
         self._encoders = [
-            VehicleEncoder(sid, signing=sg)
+            VehicleEncoder(sid, signing=sg, fast=fast)
             for sid, sg in zip(self.core.system_ids, self.signing, strict=True)
         ]
         self._silent = np.zeros(n, dtype=bool)
@@ -205,16 +300,26 @@ class SimSwarm(SwarmControls):
             for k, rows in enumerate(groups):
                 gcs_port = self._gcs_ports[k]
                 remote = (self.gcs_host, gcs_port) if gcs_port else None
-                _, proto = await loop.create_datagram_endpoint(
-                    lambda rows=rows, remote=remote: _Socket(self, rows, remote),
-                    local_addr=(self.local_host, self._local_ports[k]),
-                )
-                self._sockets.append(proto)
+                self._sockets.append(await self._open(loop, rows, remote, self._local_ports[k]))
         except BaseException:
             self._close_sockets()
             raise
         self._socket_of = [s for s in self._sockets for _ in s.rows]
         self._task = asyncio.create_task(self._run(), name="sim-px4-swarm")
+
+    async def _open(self, loop: asyncio.AbstractEventLoop, rows: list[int],
+                    remote: tuple[str, int] | None, local_port: int) -> _Socket:
+        proto = _Socket(self, rows, remote)
+        if self.drain:
+            sock = await _bind_udp(self.local_host, local_port)
+            try:
+                proto.attach(loop, sock)
+                return proto
+            except NotImplementedError:  # e.g. a proactor loop: fall back to the transport
+                sock.close()
+        await loop.create_datagram_endpoint(
+            lambda: proto, local_addr=(self.local_host, local_port))
+        return proto
 
     async def close(self) -> None:
         """Stop simulating and close every socket. Idempotent."""
@@ -227,8 +332,7 @@ class SimSwarm(SwarmControls):
 
     def _close_sockets(self) -> None:
         for sock in self._sockets:
-            if sock.transport is not None:
-                sock.transport.close()
+            sock.close()
         self._sockets.clear()
 
     async def __aenter__(self) -> SimSwarm:
@@ -282,7 +386,8 @@ class SimSwarm(SwarmControls):
     # ----------------------------------------------------------------- plumbing
 
     async def _run(self) -> None:
-        await run_ticks(self.clock, self._tick, lambda now: self._send(self.core.advance(now)),
+        await run_ticks(self.clock, self._tick,
+                        lambda now: self._send(self.core.advance(now, packed=self.fast)),
                         self._tick_failed)
 
     def _tick_failed(self) -> int:
@@ -291,7 +396,10 @@ class SimSwarm(SwarmControls):
 
     def _on_datagram(self, sock: _Socket, data: bytes, addr: tuple[str, int]) -> None:
         self.counters.datagrams_in += 1
-        live = [i for i in sock.rows if not self._silent[i]]
+        if self.fast and not self._silent.any():
+            live = sock.rows  # (not copied: nothing below changes it)
+        else:
+            live = [i for i in sock.rows if not self._silent[i]]
         if not live:
             self.counters.dropped_silenced += 1
             return
@@ -331,6 +439,8 @@ class SimSwarm(SwarmControls):
             i = self.core.index_of(int(target))
         except KeyError:
             return []
+        if live is sock.rows:  # a shared socket serves every vehicle
+            return [i]
         return [i] if i in live else []
 
     def _send(self, messages: list[tuple[int, mavlink.MAVLink_message]]) -> None:
@@ -355,7 +465,7 @@ class SimSwarm(SwarmControls):
             self._flush(sock, frames)
 
     def _flush(self, sock: _Socket, frames: list[bytes]) -> None:
-        if sock.remote is None or sock.transport is None:
+        if sock.remote is None or not sock.is_open:
             self.counters.dropped_no_remote += len(frames)
             return
         chunk = bytearray()
@@ -369,8 +479,8 @@ class SimSwarm(SwarmControls):
 
     def _sendto(self, sock: _Socket, data: bytes) -> None:
         try:
-            assert sock.transport is not None and sock.remote is not None
-            sock.transport.sendto(data, sock.remote)
+            assert sock.remote is not None
+            sock.sendto(data, sock.remote)
             self.counters.datagrams_out += 1
         except OSError:
             self.counters.send_errors += 1

@@ -74,6 +74,18 @@ class Failsafe(enum.Enum):
     ACTION = "action"  # the configured action runs until the user changes mode or disarms
 
 
+# The states the periodic logic compares against on every tick, as plain globals: looking an
+# enum member up on its class costs several times an identity test (members are unique, so
+# ``is`` is what ``==`` does for them).
+_OFFBOARD = NavState.OFFBOARD
+_AUTO_LAND = NavState.AUTO_LAND
+_AUTO_TAKEOFF = NavState.AUTO_TAKEOFF
+_AUTO_RTL = NavState.AUTO_RTL
+_TERMINATION = NavState.TERMINATION
+_FS_NONE = Failsafe.NONE
+_FS_HOLD = Failsafe.HOLD
+
+
 @dataclass
 class VehicleCounters:
     """Inputs this vehicle dropped (not for it, malformed, unsupported)."""
@@ -148,6 +160,8 @@ class Px4Vehicle:
         self._remaining = 1.0
         self._battery_level = 0
         self._dirty = True
+        # (params, its version, the speed limits and gains read from it): apply_targets' cache
+        self._limits: tuple[ParamTable, int, dict[str, float]] | None = None
 
     # ----------------------------------------------------------------- state others read
 
@@ -351,14 +365,14 @@ class Px4Vehicle:
 
     def _failsafes(self, now: float, truth: Truth) -> Out:
         if not self.position_valid(now):
-            if self.nav != NavState.AUTO_LAND and not truth.on_ground:
+            if self.nav is not _AUTO_LAND and not truth.on_ground:
                 self._failsafe_to(NavState.AUTO_LAND, truth)
                 return [statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe: no position, descending")]
             return []
-        if self.user_nav != NavState.OFFBOARD:
+        if self.user_nav is not _OFFBOARD:
             return []
         signal = self.offboard_signal(now)
-        if self.failsafe == Failsafe.NONE and not signal:
+        if self.failsafe is _FS_NONE and not signal:
             self.failsafe = Failsafe.HOLD
             self._failsafe_since = now
             self.nav = NavState.AUTO_LOITER
@@ -367,7 +381,7 @@ class Px4Vehicle:
             if self.params["COM_FAIL_ACT_T"] <= 0:
                 out += self._offboard_loss_action(truth)
             return out
-        if self.failsafe == Failsafe.HOLD:
+        if self.failsafe is _FS_HOLD:
             if signal:
                 self.failsafe = Failsafe.NONE
                 self.nav = NavState.OFFBOARD
@@ -395,7 +409,7 @@ class Px4Vehicle:
 
     def _navigate(self, truth: Truth) -> None:
         pos = truth.position
-        if self.nav == NavState.AUTO_TAKEOFF and pos[2] >= self._takeoff_z - TAKEOFF_ACCEPT_M:
+        if self.nav is _AUTO_TAKEOFF and pos[2] >= self._takeoff_z - TAKEOFF_ACCEPT_M:
             # PX4's navigator loiters at the takeoff point once it is reached (or where it is,
             # if it was already higher).
             self._hold = np.array([self._hold[0], self._hold[1], max(self._takeoff_z, pos[2])])
@@ -403,7 +417,7 @@ class Px4Vehicle:
             if self.failsafe == Failsafe.NONE:
                 self.user_nav = NavState.AUTO_LOITER
             self._dirty = True
-        elif self.nav == NavState.AUTO_RTL:
+        elif self.nav is _AUTO_RTL:
             if self._rtl_phase == "climb" and pos[2] >= self._rtl_z - RTL_ACCEPT_M:
                 self._rtl_phase = "return"
                 self._dirty = True
@@ -413,8 +427,8 @@ class Px4Vehicle:
 
     def _battery_warnings(self, remaining: float) -> Out:
         p = self.params
-        level = sum(remaining < p[k] for k in ("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR"))
-        level += remaining <= 0.0
+        level = ((remaining < p["BAT_LOW_THR"]) + (remaining < p["BAT_CRIT_THR"])
+                 + (remaining < p["BAT_EMERGEN_THR"]) + (remaining <= 0.0))
         if level <= self._battery_level:
             self._battery_level = level
             return []
@@ -433,23 +447,29 @@ class Px4Vehicle:
             return
         self._dirty = False
         p = self.params
-        limits = {
-            "max_xy": p["MPC_XY_VEL_MAX"],
-            "max_up": p["MPC_Z_VEL_MAX_UP"],
-            "max_down": p["MPC_Z_VEL_MAX_DN"],
-            "max_yaw_rate": math.radians(p["MPC_YAWRAUTO_MAX"]),
-            "gain_xy": p["MPC_XY_P"],
-            "gain_z": p["MPC_Z_P"],
-        }
+        cached = self._limits
+        if cached is None or cached[0] is not p or cached[1] != p.version:
+            cached = self._limits = (p, p.version, {
+                "max_xy": p["MPC_XY_VEL_MAX"],
+                "max_up": p["MPC_Z_VEL_MAX_UP"],
+                "max_down": p["MPC_Z_VEL_MAX_DN"],
+                "max_yaw_rate": math.radians(p["MPC_YAWRAUTO_MAX"]),
+                "gain_xy": p["MPC_XY_P"],
+                "gain_z": p["MPC_Z_P"],
+            })
+        limits = dict(cached[2])
         row = self._targets
         i = self.index
-        if not self.armed or self.nav == NavState.TERMINATION or self._remaining <= 0.0:
+        if not self.armed or self.nav is _TERMINATION or self._remaining <= 0.0:
             row.set_row(i, powered=False, **limits)
             return
         nav, sp = self.nav, self.setpoint
-        if nav == NavState.OFFBOARD and sp is not None:
-            accel_axes = np.isfinite(sp.accel) & ~np.isfinite(sp.velocity)
-            velocity = np.where(accel_axes, truth.velocity, sp.velocity)
+        if nav is _OFFBOARD and sp is not None:
+            if sp.has_accel:
+                accel_axes = np.isfinite(sp.accel) & ~np.isfinite(sp.velocity)
+                velocity = np.where(accel_axes, truth.velocity, sp.velocity)
+            else:  # no axis follows an acceleration: the set point's own velocity
+                velocity = sp.velocity
             yaw = sp.yaw if math.isfinite(sp.yaw) or math.isfinite(sp.yaw_rate) else truth.yaw
             row.set_row(i, position=sp.position, velocity=velocity, accel=sp.accel, yaw=yaw,
                         yaw_rate=_finite(sp.yaw_rate, 0.0), powered=True, **limits)

@@ -3,7 +3,8 @@
 - ``gcs router`` on TLS (the shipped router-tls-scaleout.json5 with mutual TLS on, test
   certificates), two ``gcs sim`` and two ``gcs link`` shards of one mission file and ``gcs start
   --planner-only``, every one a TLS client of the router (client-mtls-scaleout.json5): the
-  mission flies to completion and ``gcs watch`` through the router shows every vehicle.
+  mission flies to completion and ``gcs watch`` and ``gcs web`` through the router show every
+  vehicle.
 - heavy: missions/swarm1000.yaml (on free ports), 1000 vehicles in 4 sim + 4 link shards and
   one planner through a plain-TCP ``gcs router``, to completion, safe, all 1000 watched.
 - the shard syntax and the router's one-line errors (no flight).
@@ -63,10 +64,11 @@ def test_two_shards_fly_through_a_tls_router(tmp_path: Path) -> None:
     router, client = _tls_files(tmp_path, free_tcp_port())
     bus = ("--zenoh-config", str(client))
     f = fly(tmp_path, mission, shard_slices(8, 2), router=("--zenoh-config", str(router)),
-            bus=bus, timeout_s=150, watch_s=6)
+            bus=bus, timeout_s=150, watch_s=6, web_port=free_tcp_port())
     assert f.returncode == 0, (f.summary, f.tails())
     assert f.summary["completed"] and f.summary["safe"], f.summary
     assert f.watched_vehicles() == {f"uav{k}" for k in range(1, 9)}, f.watch[-2000:]
+    assert f.web_vehicles == {f"uav{k}" for k in range(1, 9)}, f.tail("web")
     assert step_periods(f.log, "goals")
     # Each link process served its own shard, and nothing else.
     assert "serving uav1, uav2, uav3, uav4 " in f.tail("link0")
@@ -75,9 +77,10 @@ def test_two_shards_fly_through_a_tls_router(tmp_path: Path) -> None:
 
 @pytest.mark.heavy
 @pytest.mark.skipif((os.cpu_count() or 1) < 4, reason=(
-    "1000 vehicles as 9 processes (4 sim, 4 link shards, the planner) and a router need about "
-    f"4 cores; this machine has {os.cpu_count()}: on 2 cores arming times out "
-    "(docs/scaleout.md has the measurements)"))
+    "1000 vehicles as 9 processes (4 sim, 4 link shards, the planner) and a router need more "
+    f"than this machine's {os.cpu_count()} cores: on 2 they arm, take off and fly the goal "
+    "phase at 8-9 Hz, but the telemetry-to-set-point time reaches 0.6 s and the link bridges' "
+    "watchdogs land the shards (README, scale-out)"))
 def test_a_thousand_vehicles_in_four_shards_through_a_router(tmp_path: Path) -> None:
     ms = make_swarm()
     assert SWARM1000.read_text() == ms.swarm_mission(), "regenerate missions/swarm1000.yaml"
@@ -87,7 +90,7 @@ def test_a_thousand_vehicles_in_four_shards_through_a_router(tmp_path: Path) -> 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     f = fly(tmp_path, mission, shard_slices(1000, 4), router=("--listen", endpoint),
             bus=("--connect", endpoint), timeout_s=900, watch_s=20,
-            sim_args=("--physics-hz", "50", *LARGE_SWARM_PARAMS))
+            sim_args=("--physics-hz", "50", *LARGE_SWARM_PARAMS), web_port=free_tcp_port())
     periods = sorted(step_periods(f.log, "goals"))
     if periods:
         print(f"\ngoal phase step period p50 {periods[len(periods) // 2] * 1e3:.0f} ms, "
@@ -95,6 +98,7 @@ def test_a_thousand_vehicles_in_four_shards_through_a_router(tmp_path: Path) -> 
     assert f.returncode == 0, (f.summary, f.tails())
     assert f.summary["completed"] and f.summary["safe"], f.summary
     assert len(f.watched_vehicles()) == 1000, sorted(f.watched_vehicles())[:5]
+    assert len(f.web_vehicles) == 1000, (len(f.web_vehicles), f.tail("web"))
 
 
 def test_the_shipped_swarm1000_has_four_shards_of_250_on_their_own_ports() -> None:

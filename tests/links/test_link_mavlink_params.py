@@ -148,6 +148,76 @@ def test_a_stale_value_then_the_echo_is_a_success() -> None:
     assert done.error is None and done.value.value == pytest.approx(0.3)
 
 
+def _late_read(core: LinkCore, px4: Px4Frames) -> float:
+    """A read of NAME resent under load (three PARAM_REQUEST_READs), answered by the first
+    of its three late PARAM_VALUEs; returns the time the read finished."""
+    core.send_param("a", NAME, None, REAL32, 0.0)
+    reads = drain(core)[0]
+    for t in core.vehicle("a").commands.policy.schedule()[1:3]:
+        core.tick(t)
+        reads += drain(core)[0]
+    assert [m.get_type() for m in reads] == ["PARAM_REQUEST_READ"] * 3
+    core.receive_datagram(px4.value(NAME, 2.5), ADDR, 0.5)
+    _, (done,) = drain(core)
+    assert done.error is None and done.value.value == 2.5
+    return 0.5
+
+
+def test_late_answers_to_an_earlier_read_never_fail_a_set() -> None:
+    """Seen with 500 vehicles: two PARAM_VALUEs answering a read resent under load reached
+    the link after the PARAM_SET went out, and the set failed ("keeps 2.5") although the
+    vehicle took the new value. Failed on the code before (the set failed at the second one)."""
+    core, px4 = started_core()
+    t = _late_read(core, px4)
+    ticket = core.send_param("a", NAME, 0.3, REAL32, t + 0.01)
+    (sent,), _ = drain(core)
+    assert sent.get_type() == "PARAM_SET"
+    # The read's two other answers, late, still show the old value.
+    core.receive_datagram(px4.value(NAME, 2.5), ADDR, t + 0.02)
+    core.receive_datagram(px4.value(NAME, 2.5), ADDR, t + 0.03)
+    sent, done = drain(core)
+    assert done == []
+    core.receive_datagram(px4.value(NAME, 0.3), ADDR, t + 0.05)  # the set's own answer
+    _, (done,) = drain(core)
+    assert (done.ticket, done.error) == (ticket, None)
+    assert done.value.value == pytest.approx(0.3)
+    assert core.vehicle("a").params.stale_answers == 2
+
+
+def test_a_set_the_vehicle_keeps_refusing_fails_after_stale_answers_too() -> None:
+    """The stale answers are waited out, not taken for the set's: a vehicle that keeps its
+    value is still reported, naming it, once its own answers show it."""
+    core, px4 = started_core()
+    t = _late_read(core, px4)
+    core.send_param("a", NAME, 0.3, REAL32, t)
+    drain(core)
+    for k in range(2):  # the read's two late answers
+        core.receive_datagram(px4.value(NAME, 2.5), ADDR, t + 0.01 * (k + 1))
+    assert drain(core) == ([], [])
+    core.receive_datagram(px4.value(NAME, 2.5), ADDR, t + 0.05)  # the set's own answer
+    again, done = drain(core)
+    assert [m.get_type() for m in again] == ["PARAM_SET"] and done == []
+    core.receive_datagram(px4.value(NAME, 2.5), ADDR, t + 0.1)  # and the resend's
+    _, (d,) = drain(core)
+    assert isinstance(d.error, CommandError) and not isinstance(d.error, CommandTimeout)
+    assert "keeps MIS_TAKEOFF_ALT = 2.5 (asked 0.3)" in str(d.error)
+
+
+def test_a_set_answered_only_by_stale_values_fails_at_its_deadline_naming_them() -> None:
+    core, px4 = started_core()
+    t = _late_read(core, px4)
+    core.send_param("a", NAME, 0.3, REAL32, t)
+    drain(core)
+    core.receive_datagram(px4.value(NAME, 2.5), ADDR, t + 0.01)
+    done: list[CommandDone] = []
+    for at in core.vehicle("a").commands.policy.schedule()[1:]:
+        core.tick(t + at)
+        done += drain(core)[1]
+    (d,) = done
+    assert isinstance(d.error, CommandError) and not isinstance(d.error, CommandTimeout)
+    assert "reported MIS_TAKEOFF_ALT = 2.5 (asked 0.3), then nothing" in str(d.error)
+
+
 def test_px4_integers_travel_bytewise() -> None:
     core, px4 = started_core()
     core.send_param("a", "COM_OBL_RC_ACT", 4, INT32, 0.0)

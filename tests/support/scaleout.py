@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,6 +92,7 @@ class Flight:
     alive_s: dict[str, float] = field(default_factory=dict)
     logs: dict[str, Path] = field(default_factory=dict)
     wall_s: float = 0.0
+    web_vehicles: set[str] = field(default_factory=set)
 
     def watched_vehicles(self) -> set[str]:
         """The vehicles ``gcs watch --plain`` printed a line for."""
@@ -108,12 +110,15 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
         bus: Sequence[str], telemetry_hz: float = 10.0, position_hz: float = 10.0,
         timeout_s: float = 300.0, watch_s: float = 8.0,
         planner_args: Sequence[str] = (), sim_args: Sequence[str] = (),
-        link_args: Sequence[str] = (), settle_s: float = 0.0) -> Flight:
+        link_args: Sequence[str] = (), settle_s: float = 0.0,
+        web_port: int | None = None) -> Flight:
     """Fly ``mission`` with one ``gcs sim`` + ``gcs link`` pair per slice through a ``gcs
     router`` started with ``router`` (its options), every other process joining with ``bus``
     (``--connect EP`` or ``--zenoh-config FILE``). ``gcs watch`` runs for ``watch_s`` s once
     every link serves its shard. ``settle_s`` > 0: the planner starts that long after every
-    link serves (a large shard's stream requests are done by then)."""
+    link serves (a large shard's stream requests are done by then). ``web_port``: a ``gcs web``
+    joins the same way, serving on that loopback port; the vehicles its ``/api/snapshot``
+    showed with a position, at once during the flight, are :attr:`Flight.web_vehicles`."""
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
     cpu: dict[str, float] = {}
@@ -141,6 +146,7 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
     t0 = time.monotonic()
     watch = ""
     returncode: int | None = None
+    web_seen: set[str] = set()
     try:
         start("router", ["router", *router])
         if not wait_for(lambda: "listening on" in logs["router"].read_text()
@@ -164,12 +170,17 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
                           "--no-web", *planner_args])
         wait_for(lambda: all("serving" in logs[n].read_text() for n in links)
                  or procs["planner"].poll() is not None, 120)
+        if web_port is not None:
+            start("web", ["web", "--mission", str(mission), *bus, "--read-only",
+                          "--listen-http", f"127.0.0.1:{web_port}"])
         w = subprocess.run(
             [sys.executable, "-m", "gcs.cli.main", "watch", "--mission", str(mission), *bus,
              "--plain", "--duration", f"{watch_s:g}"],
             cwd=ROOT, capture_output=True, text=True, timeout=watch_s + 60)
         watch = w.stdout + (f"\n[watch exit {w.returncode}] {w.stderr[-500:]}"
                             if w.returncode else "")
+        if web_port is not None:
+            web_seen = _web_vehicles(web_port, procs["planner"], 60.0)
         try:
             left = timeout_s - (time.monotonic() - t0)
             returncode = procs["planner"].wait(timeout=max(1.0, left))
@@ -192,7 +203,29 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
                 p.wait(timeout=10)
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     return Flight(returncode, summary, log_path, watch, cpu, alive, logs,
-                  time.monotonic() - t0)
+                  time.monotonic() - t0, web_seen)
+
+
+def _web_vehicles(port: int, planner: subprocess.Popen, timeout_s: float) -> set[str]:
+    """The most vehicles with a position that one ``/api/snapshot`` of the ``gcs web`` on
+    ``port`` showed, polled until the largest count stops growing for 3 s, the planner ends or
+    ``timeout_s`` passes."""
+    best: set[str] = set()
+    deadline, steady = time.monotonic() + timeout_s, time.monotonic()
+    while time.monotonic() < deadline and planner.poll() is None:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/snapshot", timeout=5) as r:
+                snap = json.loads(r.read())
+            seen = {str(v["id"]) for v in snap.get("vehicles", [])
+                    if v.get("position") is not None}
+        except (OSError, ValueError, KeyError, TypeError):
+            seen = set()
+        if len(seen) > len(best):
+            best, steady = seen, time.monotonic()
+        elif best and time.monotonic() - steady > 3.0:
+            break
+        time.sleep(0.5)
+    return best
 
 
 def step_periods(log: Path, phase: str | None = None) -> list[float]:

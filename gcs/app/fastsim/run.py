@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.app.fastsim.timing import LinkTiming, TimingDraws
 from gcs.app.fastsim.world import (
     FastWorld,
     PerfectTelemetry,
@@ -61,6 +62,8 @@ class SimOptions:
     takeoff_speed: float = 0.4  # m/s
     land_speed: float = 0.3  # m/s
     progress: ProgressFn | None = None
+    # The live path's timing (late set points and steps, telemetry's tail); None: none.
+    timing: LinkTiming | None = None
 
 
 @dataclass
@@ -90,16 +93,18 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
     if opts.freeze_allocation:
         cfg = replace(cfg, freeze_allocation=True)
     ids = [v.id for v in mission.vehicle_list()]
+    draws = TimingDraws(opts.timing) if opts.timing is not None else None
     world = FastWorld(ids, mission.start_positions(), float(mission.arena.lo[2]), WorldSettings(
         control_rate_hz=mission.control.rate_hz, dynamics_hz=opts.dynamics_hz,
-        v_max=cfg.gains.v_max, takeoff_speed=opts.takeoff_speed, land_speed=opts.land_speed))
+        v_max=cfg.gains.v_max, takeoff_speed=opts.takeoff_speed, land_speed=opts.land_speed),
+        timing=draws)
     link = mission.telemetry_link()
     if link.faults.clean:
         feed: PerfectTelemetry | SimulatedTelemetry = PerfectTelemetry(world)
         estimator: PerfectTelemetry | SwarmEstimator = feed
     else:
         injector = FaultInjector(link.faults, np.random.default_rng(link.seed))
-        feed = SimulatedTelemetry(world, injector, link.rate_hz)
+        feed = SimulatedTelemetry(world, injector, link.rate_hz, draws)
         # Stamps are on the simulated clock, which is also the planner's: a "local" clock.
         estimator = SwarmEstimator(replace(mission.estimator_settings(), stamp_clock="local"))
     max_time = opts.max_time_s or (

@@ -23,10 +23,11 @@ import enum
 import heapq
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from gcs.app.fastsim.timing import TimingDraws
 from gcs.app.faults import FaultInjector
 from gcs.estimation import SwarmPrediction
 from gcs.flight.sensing import Observation
@@ -82,8 +83,12 @@ class FastWorld:
     """Every simulated vehicle of a run, advanced together (vectorized over (N, 3))."""
 
     def __init__(self, ids: Sequence[str], starts: np.ndarray, floor_z: float,
-                 settings: WorldSettings) -> None:
+                 settings: WorldSettings, timing: TimingDraws | None = None) -> None:
         rate = settings.control_rate_hz
+        # The live path's timing (gcs.app.fastsim.timing); None: set points act at once.
+        self.timing = timing
+        self._arrivals: list[tuple[float, int, str, tuple[float, float, float]]] = []
+        self._arrival_seq = 0
         self.settings = settings
         self.substeps = max(1, math.ceil(settings.dynamics_hz / rate))
         self.dt = 1.0 / (rate * self.substeps)
@@ -117,19 +122,62 @@ class FastWorld:
             heapq.heappop(self._timers)[2]()
 
     def advance_to(self, t: float) -> None:
-        """Advance whole blocks (control periods) until the world's time reaches ``t``."""
+        """Advance whole blocks (control periods) until the world's time reaches ``t``; with
+        timing that moves the control steps, blocks of at most a period, ending at ``t`` (to
+        the dynamics step)."""
+        moves = self.timing is not None and self.timing.timing.moves_steps
         while self.t < t - 0.5 * self.dt:
-            self._block()
+            steps = self.substeps
+            if moves:
+                steps = max(1, min(steps, round((t - self.t) / self.dt)))
+            self._block(steps)
 
-    def _block(self) -> None:
-        u = self._commands()
+    def _block(self, steps: int | None = None) -> None:
+        steps = self.substeps if steps is None else steps
         t0 = self.t
-        self.state, trace = self.model.advance(self.state, u, self.substeps)
-        self.t += self.substeps * self.dt
+        if not self._arrivals:
+            u = self._commands()
+            self.state, trace = self.model.advance(self.state, u, steps)
+        else:  # set points arrive within the block: split it where they do
+            parts = []
+            done = 0
+            while done < steps:
+                self._deliver(self.t + 0.5 * self.dt)
+                nxt = steps
+                if self._arrivals:
+                    due = math.ceil((self._arrivals[0][0] - self.t) / self.dt - 0.5)
+                    nxt = min(steps, done + max(1, due))
+                self.state, part = self.model.advance(self.state, self._commands(), nxt - done)
+                parts.append(part)
+                self.t = t0 + nxt * self.dt
+                done = nxt
+            trace = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        self.t = t0 + steps * self.dt
         for listener in self.listeners:
             listener(t0, trace, self.ids)
         self._detect_landing()
         self._run_timers()
+
+    def send_setpoint(self, vid: str, u: tuple[float, float, float]) -> None:
+        """Vehicle ``vid``'s new set point (m/s, ENU): from the next dynamics step, or, with
+        set-point timing, once its delivery delay has passed."""
+        if self.timing is None or not self.timing.timing.moves_setpoints:
+            k = self.row(vid)
+            if k is not None:
+                self.setpoint[k] = u
+            return
+        delay = float(self.timing.setpoint_delays(1)[0])
+        heapq.heappush(self._arrivals, (self.t + delay, self._arrival_seq, vid, u))
+        self._arrival_seq += 1
+
+    def _deliver(self, t: float) -> None:
+        """The set points that have arrived by ``t`` (s) take effect (a lost vehicle's are
+        dropped)."""
+        while self._arrivals and self._arrivals[0][0] <= t:
+            _, _, vid, u = heapq.heappop(self._arrivals)
+            k = self.row(vid)
+            if k is not None:
+                self.setpoint[k] = u
 
     def _commands(self) -> np.ndarray:
         """Each vehicle's command for the next block, from its mode (m/s, ENU), saturated."""
@@ -265,7 +313,8 @@ class FastVehicle(VehicleHandle):
         if k is not None:
             x, y, z = (float(c) for c in velocity_enu)
             # A non-finite set point is never flown: the vehicle holds instead.
-            self.world.setpoint[k] = (x, y, z) if math.isfinite(x + y + z) else (0.0, 0.0, 0.0)
+            self.world.send_setpoint(self.vehicle_id, (x, y, z) if math.isfinite(x + y + z)
+                                     else (0.0, 0.0, 0.0))
 
     async def hold(self) -> None:
         self.world.set_mode(self._row("hold"), Mode.HOLD)
@@ -287,13 +336,16 @@ class SimulatedTelemetry:
     faults, :class:`PerfectTelemetry` stands in.
     """
 
-    def __init__(self, world: FastWorld, injector: FaultInjector, rate_hz: float) -> None:
+    def __init__(self, world: FastWorld, injector: FaultInjector, rate_hz: float,
+                 timing: TimingDraws | None = None) -> None:
         self.world = world
         self.injector = injector
         self.period = 1.0 / rate_hz
         self.next_sample = 0.0
         self.inbox: list[tuple[float, int, VehicleTelemetry]] = []  # a heap by delivery time
         self.seq = 0
+        self.timing = timing  # the tail of the ages (gcs.app.fastsim.timing), or None
+        self._stamps: dict[str, float] = {}  # the newest delivered stamp per vehicle, s
         world.listeners.append(self._sample)
 
     def _sample(self, t0: float, trace: np.ndarray, ids: list[str]) -> None:
@@ -303,15 +355,30 @@ class SimulatedTelemetry:
             if t_k + 1e-9 < self.next_sample:
                 continue
             self.next_sample += self.period
-            for d in self.injector.apply(t_k, trace[k, 0], trace[k, 1]):
+            deliveries = self.injector.apply(t_k, trace[k, 0], trace[k, 1])
+            if self.timing is not None:
+                extra = self.timing.telemetry_extra(t_k)
+                if extra > 0:
+                    deliveries = [replace(d, deliver_at_s=d.deliver_at_s + extra)
+                                  for d in deliveries]
+            for d in deliveries:
                 heapq.heappush(self.inbox, (d.deliver_at_s, self.seq, d.telemetry(ids[d.vehicle])))
                 self.seq += 1
 
     def drain(self, now: float) -> list[VehicleTelemetry]:
         out = []
         while self.inbox and self.inbox[0][0] <= now:
-            out.append(heapq.heappop(self.inbox)[2])
+            tel = heapq.heappop(self.inbox)[2]
+            out.append(tel)
+            if tel.stamp_s > self._stamps.get(tel.vehicle_id, -math.inf):
+                self._stamps[tel.vehicle_id] = tel.stamp_s
         return out
+
+    def ages(self, ids: Sequence[str]) -> list[float | None]:
+        """Each vehicle's telemetry age now (the world's time less its newest delivered
+        sample's stamp), s; None: never heard (as a live feed's ``ages``)."""
+        now = self.world.t
+        return [None if (s := self._stamps.get(v)) is None else now - s for v in ids]
 
 
 class PerfectTelemetry:
@@ -415,5 +482,8 @@ class WorldClock:
     async def sleep_until(self, t: float) -> None:
         if t > self.max_time_s:
             raise self.on_timeout()
+        timing = self.world.timing
+        if timing is not None and timing.timing.moves_steps:
+            t += timing.step_delay()  # the planner's process comes back late
         self.world.advance_to(t)
         await asyncio.sleep(0)

@@ -142,6 +142,9 @@ def _corners(text: str) -> tuple[list[float], list[float]]:
     return v[:3], v[3:]
 
 
+TRIM_STREAMS_FROM = 50  # vehicles in one gcs link from which unread streams are stopped
+
+
 def link(args: argparse.Namespace) -> int:
     """Serve the vehicles' links on the bus until Ctrl-C (then :attr:`ExitCode.OK`)."""
     quiet_logging(args.verbose)
@@ -159,10 +162,16 @@ def link(args: argparse.Namespace) -> int:
         session = await open_session_async(bus)
         try:
             sub = mission.model_copy(update={"vehicles": specs})
-            rates = ({"mavlink": {"position_rate_hz": args.position_hz}}
-                     if getattr(args, "position_hz", None) else None)
+            mav: dict[str, object] = {}
+            if getattr(args, "position_hz", None):
+                mav["position_rate_hz"] = args.position_hz
+            if len(specs) >= TRIM_STREAMS_FROM:
+                # A large shard shares its radios: the streams nobody reads (ATTITUDE,
+                # GPS_RAW_INT; GLOBAL_POSITION_INT but for 1 Hz) are half of its traffic.
+                mav["trim_streams"] = True
             async with open_links(sub, force_sim=args.sim, world=world,
-                                  link_options=rates) as (handles, links):
+                                  link_options={"mavlink": mav} if mav else None
+                                  ) as (handles, links):
                 guard = link_guard(mission, room=bool(args.mission or args.arena))
                 bridge = LinkBridge(session, links, keys, name=args.name, guard=guard)
                 await bridge.start()
