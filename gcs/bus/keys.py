@@ -120,13 +120,7 @@ class KeySpace:
 
     def batch_link_of(self, key: str) -> str | None:
         """The link name in ``P/batch/<name>/<leaf>``, or None if ``key`` is not such a key."""
-        head = f"{self.prefix}/batch/"
-        if not key.startswith(head):
-            return None
-        rest = key[len(head) :].split("/")
-        if len(rest) != 2 or not _IDENT.match(rest[0]):
-            return None
-        return rest[0]
+        return self._name_in(key, "batch")
 
     @property
     def all_links(self) -> str:
@@ -134,7 +128,11 @@ class KeySpace:
 
     def vehicle_id_of(self, key: str) -> str | None:
         """The vehicle id in ``P/vehicle/<id>/<leaf>``, or None if ``key`` is not such a key."""
-        head = f"{self.prefix}/vehicle/"
+        return self._name_in(key, "vehicle")
+
+    def _name_in(self, key: str, kind: str) -> str | None:
+        """``<name>`` of ``P/<kind>/<name>/<leaf>`` (a valid identifier), else None."""
+        head = f"{self.prefix}/{kind}/"
         if not key.startswith(head):
             return None
         rest = key[len(head) :].split("/")

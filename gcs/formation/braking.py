@@ -86,13 +86,7 @@ class BrakingModel:
         p = self.period_s
 
         def gamma(t: float) -> np.ndarray:
-            """The state after a unit input held for ``t`` s from rest, (3,)."""
-            if t <= 0:
-                return np.zeros(3)
-            aug = np.zeros((4, 4))
-            aug[:3, :3] = a
-            aug[:3, 3] = b
-            return expm(aug * t)[:3, 3]
+            return _unit_step(a, b, t)
 
         # Components: velocity, acceleration (initial states), the pending set points and this
         # step's (unit inputs on their intervals).
@@ -202,12 +196,7 @@ class BrakingModel:
         gain = self.response.gain
 
         def step_position(t: float) -> float:  # position at t after a unit step at 0, m/(m/s)
-            if t <= 0:
-                return 0.0
-            aug = np.zeros((4, 4))
-            aug[:3, :3] = a
-            aug[:3, 3] = b
-            return float(expm(aug * t)[0, 3])
+            return float(_unit_step(a, b, t)[0])
 
         hold = float(hold_s)
         out = np.empty(len(self.times))
@@ -231,19 +220,11 @@ def _ahead(a: np.ndarray, b: np.ndarray, delay: float, period: float, n_pending:
            t: float) -> np.ndarray:
     """The state [p, v, a] ``t`` s ahead from [p, v, a, pending..., u], (3, 3 + M + 1): the
     pending set points on their periods, this step's from the delay on (held past ``t``)."""
-    def gamma(span: float) -> np.ndarray:
-        if span <= 0:
-            return np.zeros(3)
-        aug = np.zeros((4, 4))
-        aug[:3, :3] = a
-        aug[:3, 3] = b
-        return expm(aug * span)[:3, 3]
-
     def held(s0: float, s1: float) -> np.ndarray:
         lo, hi = max(s0, 0.0), min(s1, t)
         if hi <= lo:
             return np.zeros(3)
-        return expm(a * (t - hi)) @ gamma(hi - lo)
+        return expm(a * (t - hi)) @ _unit_step(a, b, hi - lo)
 
     pulses = [(delay - j * period, delay - (j - 1) * period) for j in range(1, n_pending + 1)]
     pulses.append((delay, math.inf))
@@ -252,3 +233,14 @@ def _ahead(a: np.ndarray, b: np.ndarray, delay: float, period: float, n_pending:
     for c, (s0, s1) in enumerate(pulses):
         out[:, 3 + c] = held(s0, s1)
     return out
+
+
+def _unit_step(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+    """The state [p, v, a] ``t`` s after a unit set point began, from rest, (3,) (zero for
+    ``t`` <= 0): the input column of ``expm`` of the system augmented with its input."""
+    if t <= 0:
+        return np.zeros(3)
+    aug = np.zeros((4, 4))
+    aug[:3, :3] = a
+    aug[:3, 3] = b
+    return expm(aug * t)[:3, 3]

@@ -119,8 +119,12 @@ class TimingGuard:
             was = self._hold_jitter  # what the holds allowed for was planned with
             over = max(0.0, elapsed + was - hi)
             if elapsed + was > hi + 1e-9 or elapsed - was < lo - 1e-9:
-                notes.append(f"a control step came {1e3 * elapsed:.0f} ms after the last, "
-                             f"outside the {1e3 * lo:.0f}..{1e3 * hi:.0f} ms hold allowed for")
+                # Name the hold it may really have (the jitter both ways), not the interval
+                # alone: an interval inside the window can still give a hold outside it.
+                notes.append(f"a control step came {1e3 * elapsed:.0f} ms after the last: with "
+                             f"{1e3 * was:.0f} ms of jitter its hold is "
+                             f"{1e3 * max(elapsed - was, 0.0):.0f}..{1e3 * (elapsed + was):.0f}"
+                             f" ms, outside the {1e3 * lo:.0f}..{1e3 * hi:.0f} ms allowed for")
             self._intervals.append(min(elapsed, _MAX_HOLD_PERIODS * self.period_s))
         self._last_t = now
         top = max(self._intervals, default=self.period_s)

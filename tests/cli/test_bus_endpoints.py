@@ -4,6 +4,7 @@ nobody asked for that port)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import socket
@@ -135,82 +136,69 @@ def _port_free(port: int) -> bool:
     return True
 
 
-def test_gcs_status_reaches_gcs_start_with_no_flags() -> None:
-    """`gcs status` with no flag at all finds a plain `gcs start` of any mission (here
-    "short", not "default") on the real default port (skipped when something else holds it,
-    e.g. a concurrent run)."""
+GCS = [sys.executable, "-m", "gcs.cli.main"]
+
+
+@contextlib.contextmanager
+def _plain_gcs_start() -> Iterator[subprocess.Popen[str]]:
+    """A plain `gcs start` of missions/short.yaml on the real default port, stopped (SIGINT,
+    then kill) at the end; the test is skipped when port 7447 is taken before or meanwhile."""
     if not _port_free(7447):
         pytest.skip("port 7447 is taken on this host")
-    gcs = [sys.executable, "-m", "gcs.cli.main"]
     planner = subprocess.Popen(
-        [*gcs, "start", "--mission", str(SHORT), "--planner-only", "--no-web", "-q"],
+        [*GCS, "start", "--mission", str(SHORT), "--planner-only", "--no-web", "-q"],
         cwd=ROOT,
         stderr=subprocess.PIPE,
         text=True,
     )
     try:
+        yield planner
+    finally:
+        planner.send_signal(signal.SIGINT)
+        try:
+            planner.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            planner.kill()
+            planner.wait()
+
+
+def _skip_if_port_taken_meanwhile(planner: subprocess.Popen[str]) -> None:
+    if planner.poll() is not None and "already in use" in (planner.stderr.read() or ""):
+        pytest.skip("port 7447 was taken meanwhile")
+
+
+def test_gcs_status_reaches_gcs_start_with_no_flags() -> None:
+    """`gcs status` with no flag at all finds a plain `gcs start` of any mission (here
+    "short", not "default") on the real default port (skipped when something else holds it,
+    e.g. a concurrent run)."""
+    with _plain_gcs_start() as planner:
         status = None
         for _ in range(20):  # the planner needs a moment to start listening
-            p = subprocess.run(
-                [*gcs, "status"],
-                cwd=ROOT,
-                capture_output=True,
-                text=True,
-                timeout=60,
-            )
+            p = subprocess.run([*GCS, "status"], cwd=ROOT, capture_output=True, text=True,
+                               timeout=60)
             if p.returncode == 0:
                 status = json.loads(p.stdout)
                 break
             if planner.poll() is not None:
                 break
-        if planner.poll() is not None and "already in use" in (planner.stderr.read() or ""):
-            pytest.skip("port 7447 was taken meanwhile")
+        _skip_if_port_taken_meanwhile(planner)
         assert status is not None, p.stderr
         assert status["mission"] == "short" and status["phase"] == "connect"
-    finally:
-        planner.send_signal(signal.SIGINT)
-        try:
-            planner.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            planner.kill()
-            planner.wait()
 
 
 def test_gcs_watch_sees_gcs_start_with_no_flags() -> None:
     """The watch counterpart of the test above: `gcs watch` with no bus flag shows a plain
     `gcs start`'s status (skipped when port 7447 is taken, e.g. by a concurrent run)."""
-    if not _port_free(7447):
-        pytest.skip("port 7447 is taken on this host")
-    gcs = [sys.executable, "-m", "gcs.cli.main"]
-    planner = subprocess.Popen(
-        [*gcs, "start", "--mission", str(SHORT), "--planner-only", "--no-web", "-q"],
-        cwd=ROOT,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
+    with _plain_gcs_start() as planner:
         seen = None
         for _ in range(10):  # the planner needs a moment to start listening
-            p = subprocess.run(
-                [*gcs, "watch", "--duration", "2", "--plain"],
-                cwd=ROOT,
-                capture_output=True,
-                text=True,
-                timeout=60,
-            )
+            p = subprocess.run([*GCS, "watch", "--duration", "2", "--plain"], cwd=ROOT,
+                               capture_output=True, text=True, timeout=60)
             if "status mission=short" in p.stdout:
                 seen = p.stdout
                 break
             if planner.poll() is not None:
                 break
-        if planner.poll() is not None and "already in use" in (planner.stderr.read() or ""):
-            pytest.skip("port 7447 was taken meanwhile")
+        _skip_if_port_taken_meanwhile(planner)
         assert seen is not None, (p.returncode, p.stdout[-2000:], p.stderr[-2000:])
         assert p.returncode == 0 and "status mission=short phase=connect" in seen
-    finally:
-        planner.send_signal(signal.SIGINT)
-        try:
-            planner.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            planner.kill()
-            planner.wait()
