@@ -1014,5 +1014,7 @@ goals:
   tolerance: 0.5
   timeout_s: 600
 control: {rate_hz: 10}
-timeouts: {connect_s: 120, vehicle_lost_s: 2.0, takeoff_s: 120, land_s: 120}
+timeouts: {connect_s: 120, vehicle_lost_s: 2.0, takeoff_s: 120, land_s: 120,
+          rejoin: true}
 safety: {latency_s: 0.05, latency_jitter_s: 0.05}
+estimator: {max_age_s: 1.0}

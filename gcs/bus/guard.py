@@ -58,13 +58,19 @@ class GuardSettings:
     def for_rate(cls, control_rate_hz: float, envelope: Envelope | None = None) -> GuardSettings:
         """Bounds for a planner stepping at ``control_rate_hz``: a set point may be three
         control periods plus 0.25 s of scheduling slack old (at least 0.4 s: a loaded 2-core
-        machine was measured at 0.28 s round trips); silence for five periods (at least 0.5 s)
-        is a silent planner."""
+        machine was measured at 0.28 s round trips); silence for five periods, and at least
+        1 s, is a silent planner.
+
+        The 1 s floor is PX4's own offboard-loss time (``COM_OF_LOSS_T``). A shorter one adds
+        no safety: the link's set point expires into a hover after three periods (at least
+        0.3 s, :mod:`links.mavlink.setpoints`) whatever the watchdog does. But it turns one
+        stall of a loaded planner (0.7 s, measured at 1000 vehicles on 2 cores) into a
+        hold that only a new command ends, i.e. a whole swarm landed."""
         period = 1.0 / control_rate_hz
         return cls(
             envelope=envelope,
             max_age_s=max(0.4, 3.0 * period + 0.25),
-            hold_after_s=max(0.5, 5.0 * period),
+            hold_after_s=max(1.0, 5.0 * period),
         )
 
 

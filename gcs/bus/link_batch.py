@@ -10,11 +10,18 @@ batch the next one waits for the rest of the period (``period_s``).
 schema's bounds are checked per column, and a :class:`~gcs.bus.schema.VehicleState` is built
 only for the JSON state beside the batch (when due) or for a batch that holds a value out of
 bounds (then every row is judged alone, and only the bad ones are dropped).
+
+The JSON state of a vehicle is due once per the bridge's JSON period (``_json_period_s``, 16
+phases spread the vehicles over it; its first ``FAST_JSON_SENDS`` at most ``FAST_JSON_S``
+apart), and at once when what tools show of it changed (connected, armed, landed, mode:
+compared as the batch's own columns, no model built) or, spread over about a second, when a
+planner appeared (:meth:`BatchServer._reconfirm_json`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -46,7 +53,7 @@ if TYPE_CHECKING:
     from gcs.bus.fleet_batch import BatchQueue
     from gcs.bus.handoff import BusCounters, Inbox, RateLimitedLog
 
-__all__ = ["BatchServer", "StateBatcher"]
+__all__ = ["FAST_JSON_S", "FAST_JSON_SENDS", "BatchServer", "StateBatcher"]
 
 
 class StateBatcher:
@@ -107,6 +114,14 @@ class StateBatcher:
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_VIEW_FLAGS = F_ARMED | F_CONNECTED  # of a batch row's flags: part of what tools show
+_PHASES = 16  # the JSON periods of a bridge's vehicles are spread over this many phases
+# A vehicle's first JSON states (and the next ones after a planner appeared) come at most this
+# far apart, s, whatever the slow period: the very first can be lost while a new session's
+# routes are still being learnt (measured: 70 of 250), and the planner believes none of the
+# vehicle's batch entries until one arrives.
+FAST_JSON_S = 1.0
+FAST_JSON_SENDS = 3
 
 
 def _within(a: np.ndarray, lo: float, hi: float) -> bool:
@@ -252,8 +267,10 @@ class BatchServer:
             self._put(self._batch_pub, payload)
         # After the batch: the planner hears each sample first where it flies it, and the
         # JSON copy of it is a duplicate it ignores (no second answer, no second batch).
+        json_state, flags, landed, modes = self._json_state, rows.flags, rows.landed, rows.modes
         for k, v in enumerate(rows.vehicles):
-            self._json_state(v, (rows.snapshots[k], seqs[k], wall, rows.connected[k]), now)
+            json_state(v, (rows.snapshots[k], seqs[k], wall, rows.connected[k]),
+                       (flags[k] & _VIEW_FLAGS, landed[k], modes[k]), now)
 
     def _flush_models(self, rows: _Rows, now: float) -> None:
         """A batch with a malformed or out-of-bounds value: each row judged alone (the bad
@@ -277,23 +294,78 @@ class BatchServer:
                 continue
             self._put(self._batch_pub, payload)
         for v, msg in zip(served, states, strict=True):
-            self._json_state(v, msg, now)
+            view = ((F_ARMED if msg.armed else 0) | (F_CONNECTED if msg.connected else 0),
+                    LANDED_CODE.get(msg.landed, -1), msg.mode)
+            self._json_state(v, msg, view, now)
 
-    def _json_state(self, v: Any, held: object, now: float) -> None:
-        """The state on the vehicle's own key, at most every ``1/vehicle_state_rate_hz``; one
-        held back goes out when its period ends (so tools see the newest state). ``held``: a
-        :class:`VehicleState`, or (snapshot, seq, sent_s, connected) to build it from."""
-        due = v.json_last + self._json_period_s
-        if now >= due:
-            # The vehicles' JSON periods are spread over 16 phases (by the order they were
-            # added), so that a thousand vehicles' JSON does not go out in one burst each second.
-            phase = (v.index % 16) / 16 if v.json_last == float("-inf") else 0.0
-            v.json_last, v.json_held = now - phase * self._json_period_s, None
+    def _json_period(self, v: Any) -> float:
+        """``v``'s JSON period now, s: at most ``FAST_JSON_S`` for its first few."""
+        slow = self._json_period_s
+        return min(slow, FAST_JSON_S) if v.json_fast > 0 else slow
+
+    def _json_state(self, v: Any, held: object, view: tuple, now: float) -> None:
+        """The state on the vehicle's own key, at most every :meth:`_json_period`, or at
+        once if ``view`` (what tools show: armed and connected flags, landed code, mode)
+        differs from the last one sent; one held back goes out when its period ends (so tools
+        see the newest state). ``held``: a :class:`VehicleState`, or (snapshot, seq, sent_s,
+        connected) to build it from."""
+        if v.json_last == -math.inf:
+            # Its first (or the first after a link event): in its phase of the (fast) period,
+            # not at once: 250 JSON states in one burst lost a quarter to a half of them
+            # (measured, a bridge starting beside a planner, or a planner appearing), where 16
+            # smaller bursts go through.
+            fast = self._json_period(v)
+            v.json_last = now - fast + (v.index % _PHASES) / _PHASES * fast
+        due = v.json_last + self._json_period(v)
+        if now >= due or (view != v.json_view and v.json_view is not None):
+            v.json_held, v.json_view = None, view
+            if v.json_timer is not None:
+                v.json_timer.cancel()
+                v.json_timer = None
+            self._json_sent(v, now)
             self._send_json(v, held)
             return
-        v.json_held = held
+        v.json_held = (held, view)
         if v.json_timer is None and self._loop is not None:
             v.json_timer = self._loop.call_at(due, self._flush_json, v)
+
+    def _json_sent(self, v: Any, now: float) -> None:
+        """Start ``v``'s next JSON period at ``now`` (a JSON state goes out)."""
+        was = self._json_period(v)
+        if v.json_fast > 0:
+            v.json_fast -= 1
+        period = self._json_period(v)
+        if period != was:
+            # The vehicles' JSON periods are spread over 16 phases (by the order they were
+            # added), so that a thousand vehicles' JSON does not go out in one burst each
+            # period: from their first (above), and again when the slow period begins.
+            v.json_last = now - (v.index % _PHASES) / _PHASES * period
+        else:
+            v.json_last = now
+
+    def _reconfirm_json(self) -> None:
+        """A planner appeared: every vehicle's next JSON states within about a second (in the
+        16 phases), not at the end of its period. The planner believes a vehicle's batch
+        entries only once a state on the vehicle's own key named this bridge."""
+        loop = self._loop
+        if self._closed or loop is None:
+            return
+        now = loop.time()
+        for v in self._vehicles.values():
+            v.json_fast = max(v.json_fast, FAST_JSON_SENDS - 1)
+            if v.json_last == -math.inf:
+                continue  # its first JSON state is in its phase anyway
+            # In its phase even if it was due sooner: all at once would be one burst. None at
+            # once: the planner's subscription may reach this session's routes a little after
+            # its queryable (measured: a whole phase of 16 lost when sent at once).
+            period = self._json_period(v)
+            due = now + (v.index % _PHASES + 1) / _PHASES * period
+            v.json_last = due - period
+            if v.json_timer is not None:
+                v.json_timer.cancel()
+                v.json_timer = None
+            if v.json_held is not None:
+                v.json_timer = loop.call_at(due, self._flush_json, v)
 
     def _send_json(self, v: Any, held: object) -> None:
         msg = held
@@ -310,8 +382,9 @@ class BatchServer:
         v.json_timer = None
         held, v.json_held = v.json_held, None
         if held is not None and not self._closed and self._loop is not None:
-            v.json_last = self._loop.time()
-            self._send_json(v, held)
+            self._json_sent(v, self._loop.time())
+            msg, v.json_view = held
+            self._send_json(v, msg)
 
     def _on_setpoint_batch(self, sample: zenoh.Sample) -> None:
         """Zenoh's thread: only store the batch (:class:`~gcs.bus.fleet_batch.BatchQueue`)."""

@@ -5,8 +5,15 @@ For each vehicle the bridge
 - publishes its telemetry in the bridge's state batch ``P/batch/<name>/state``
   (:mod:`gcs.bus.batch`: every vehicle with a new snapshot, one message at most every
   1/``max_rate_hz``; the newest snapshot wins), and the same states as JSON on
-  ``P/vehicle/<id>/state`` for tools at most ``vehicle_state_rate_hz`` (with ``batch=False``:
-  only the JSON, at ``max_rate_hz``, as bridges did before batches);
+  ``P/vehicle/<id>/state`` at most ``vehicle_state_rate_hz`` per vehicle (by default 1 Hz, and
+  lower for more than :data:`JSON_STATES_PER_S` vehicles, so that the bridge sends at most
+  that many JSON states per second; with ``batch=False``: only the JSON, at ``max_rate_hz``,
+  as bridges did before batches). Whatever the rate, a vehicle's first JSON state goes out
+  within about a second (in one of 16 phases: one burst of hundreds loses many) and its next
+  two at most a second apart; one whose tools' view changed (connected, armed, mode, landed)
+  at once; and when a planner appears, every vehicle's next two again within about a second
+  and a second apart (the planner believes a vehicle's batch entries only once a state on the
+  vehicle's own key named this bridge, :mod:`gcs.bus.remote`);
 - subscribes to ``P/vehicle/<id>/setpoint`` and to its set-point batch
   ``P/batch/<name>/setpoint`` and calls the handle's ``set_velocity`` with the newest set point
   (latest value: set points superseded before the loop runs are skipped); an entry of a batch
@@ -45,7 +52,7 @@ from gcs.bus.fleet_batch import BatchQueue
 from gcs.bus.guard import GuardSettings, SetpointVerdict, VehicleGuard, WatchdogAction
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace, validate_ident
-from gcs.bus.link_batch import BatchServer, StateBatcher
+from gcs.bus.link_batch import FAST_JSON_SENDS, BatchServer, StateBatcher
 from gcs.bus.link_commands import CommandServer
 from gcs.bus.queries import within
 from gcs.bus.schema import (
@@ -55,7 +62,7 @@ from gcs.bus.schema import (
     VehicleState,
     encode,
 )
-from gcs.bus.session import QOS_COMMAND, QOS_TELEMETRY, undeclare
+from gcs.bus.session import QOS_COMMAND, QOS_TELEMETRY, on_zenoh_thread, undeclare
 from links.base import (
     LandedState,
     Link,
@@ -65,9 +72,14 @@ from links.base import (
 )
 from links.clock import Clock, LoopClock
 
-__all__ = ["LinkBridge"]
+__all__ = ["JSON_STATES_PER_S", "LinkBridge"]
 
 log = logging.getLogger(__name__)
+
+# Highest number of per-vehicle JSON states per second a batching bridge sends by default (all
+# its vehicles together): the batches carry every state, the JSON copies are for tools and for
+# the planner's confirmation of the bridge (1 Hz per vehicle up to 50 vehicles, 0.2 Hz at 250).
+JSON_STATES_PER_S = 50.0
 
 SetpointObserver = Callable[[str, Setpoint], None]
 
@@ -87,6 +99,8 @@ class _Vehicle:
     index: int = 0  # order in which the bridge added it
     json_held: object = None  # newest state held back by the JSON rate limit (see _json_state)
     json_timer: asyncio.TimerHandle | None = None
+    json_view: object = None  # what tools show of the last JSON state (see _json_state)
+    json_fast: int = FAST_JSON_SENDS  # JSON states left at the fast period (link_batch)
     pending: VehicleTelemetry | None = None  # newest snapshot not published yet
     timer: asyncio.TimerHandle | None = None
     commands: set[asyncio.Task[None]] = field(default_factory=set)
@@ -105,7 +119,10 @@ class LinkBridge(CommandServer, BatchServer):
         batch: publish state batches and serve set-point batches (:mod:`gcs.bus.batch`);
             False: per-vehicle JSON only, at ``max_rate_hz``.
         vehicle_state_rate_hz: with ``batch``, highest rate of the per-vehicle JSON states
-            beside the batch, Hz (a vehicle's first state goes out at once).
+            beside the batch, Hz; None (default): 1 Hz, or ``JSON_STATES_PER_S`` / vehicles
+            served when that is lower. A vehicle's first three, those after a planner
+            appeared (within about a second, then a second apart) and one whose tools' view
+            changed (connected, armed, mode, landed: at once) do not wait for it.
         command_timeout_s: longest a command coroutine may run before the reply says timeout, s.
         wall: wall clock for ``sent_s`` (UNIX time, s).
         on_setpoint: called with (vehicle_id, set point) after each applied set point (tracing).
@@ -130,14 +147,17 @@ class LinkBridge(CommandServer, BatchServer):
         clock: Clock | None = None,
         guard: GuardSettings | None = None,
         batch: bool = True,
-        vehicle_state_rate_hz: float = 1.0,
+        vehicle_state_rate_hz: float | None = None,
     ) -> None:
         if max_rate_hz <= 0:
             raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
-        if vehicle_state_rate_hz <= 0:
+        if vehicle_state_rate_hz is not None and not vehicle_state_rate_hz > 0:
             raise ValueError(f"vehicle_state_rate_hz must be > 0, got {vehicle_state_rate_hz}")
         self.batch = batch
-        self._json_period_s = 1.0 / vehicle_state_rate_hz
+        self._json_rate_hz = vehicle_state_rate_hz  # None: from the number of vehicles
+        self._json_period_s = 1.0 if vehicle_state_rate_hz is None else 1.0 / vehicle_state_rate_hz
+        self._planner_querier: zenoh.Querier | None = None
+        self._planner_listener: zenoh.MatchingListener | None = None
         self._batcher: StateBatcher | None = None
         self._batch_pub: zenoh.Publisher | None = None
         self._batch_sub: zenoh.Subscriber | None = None
@@ -181,7 +201,8 @@ class LinkBridge(CommandServer, BatchServer):
             self._batch_pub = QOS_TELEMETRY.publisher(self._session,
                                                       self.keys.state_batch(self.name))
             self._batch_sub = self._session.declare_subscriber(
-                self.keys.setpoint_batch(self.name), self._on_setpoint_batch)
+                self.keys.setpoint_batch(self.name), on_zenoh_thread(self._on_setpoint_batch))
+            self._watch_for_planner()
         for link in self._links:
             link.on_state(self._on_state)
             link.on_event(self._on_event)
@@ -212,6 +233,8 @@ class LinkBridge(CommandServer, BatchServer):
                 undeclare(entity)
         if self._batcher is not None:
             self._batcher.cancel()
+        undeclare(self._planner_listener)
+        undeclare(self._planner_querier)
         undeclare(self._batch_sub)
         undeclare(self._batch_pub)
         undeclare(self._link_token)
@@ -227,6 +250,11 @@ class LinkBridge(CommandServer, BatchServer):
     @property
     def vehicle_ids(self) -> list[str]:
         return list(self._vehicles)
+
+    @property
+    def vehicle_state_rate_hz(self) -> float:
+        """The per-vehicle rate of the JSON states beside the batches now, Hz."""
+        return 1.0 / self._json_period_s
 
     @property
     def pending_states(self) -> int:
@@ -255,16 +283,40 @@ class LinkBridge(CommandServer, BatchServer):
             state_pub=QOS_TELEMETRY.publisher(s, self.keys.state(vid)),
             setpoint_sub=s.declare_subscriber(
                 self.keys.setpoint(vid),
-                lambda sample, vid=vid: self._on_setpoint_sample(vid, sample),
+                on_zenoh_thread(lambda sample, vid=vid: self._on_setpoint_sample(vid, sample)),
             ),
             cmd_queryable=s.declare_queryable(
-                self.keys.cmd(vid), lambda query, vid=vid: self._on_query(vid, query)
+                self.keys.cmd(vid),
+                on_zenoh_thread(lambda query, vid=vid: self._on_query(vid, query)),
             ),
             token=s.liveliness().declare_token(self.keys.alive(vid)),
             guard=VehicleGuard(self.guard_settings),
         )
         self._vehicles[vid] = v
+        if self._json_rate_hz is None:
+            self._json_period_s = max(1.0, len(self._vehicles) / JSON_STATES_PER_S)
         return v
+
+    def _watch_for_planner(self) -> None:
+        """Resend every vehicle's JSON state soon when a planner appears (the first status
+        queryable to match, ``P/status/query``, which only the planner serves): it believes
+        this bridge's batch entries only after those, and would otherwise wait for the slow
+        period. Nothing is ever queried."""
+        try:
+            q = self._planner_querier = self._session.declare_querier(self.keys.status_query)
+            self._planner_listener = q.declare_matching_listener(self._on_planner_matching)
+        except Exception as e:  # without it the JSON period still confirms, only later
+            self._log.warning("planner-watch", "bridge %s: not watching for a planner: %s",
+                              self.name, e)
+
+    def _on_planner_matching(self, status: zenoh.MatchingStatus) -> None:
+        """Zenoh's thread: hand a planner's arrival to the loop."""
+        try:
+            if status.matching and self._handoff is not None and not self._closed:
+                self._handoff.call(self._reconfirm_json)
+        except Exception as e:  # never let anything escape into zenoh's thread
+            self.counters.count_drop("internal")
+            self._log.warning("planner-cb", "bridge %s: matching callback: %r", self.name, e)
 
     # telemetry (loop thread)
 

@@ -19,7 +19,8 @@ so the supervisor cannot tell it from a link's own handle:
 - a batch entry for a vehicle counts only once a state on the vehicle's own key (which the
   router's access control reserves for the bridge serving it) named the same bridge: a bridge
   cannot claim another's vehicles through its batch; the same sample heard on both paths counts
-  once;
+  once, and a copy on the vehicle's key of a sample whose batch was superseded unjudged is
+  counted (``late_copy``) and ignored;
 - ``set_velocity`` never blocks, never raises: for a vehicle heard through a batch it buffers
   the set point, and the first of a control step schedules :meth:`BusFleet.flush` with
   ``loop.call_soon``, which sends one set-point batch per bridge (``P/batch/<link>/setpoint``);
@@ -49,7 +50,13 @@ from gcs.bus.keys import KeySpace, validate_ident
 from gcs.bus.remote_commands import CommandClient
 from gcs.bus.remote_handle import BusVehicleHandle
 from gcs.bus.schema import BusEvent, EventKind, PayloadError, Setpoint, VehicleState, encode
-from gcs.bus.session import QOS_COMMAND, QOS_SETPOINT, Undeclarable, undeclare
+from gcs.bus.session import (
+    QOS_COMMAND,
+    QOS_SETPOINT,
+    Undeclarable,
+    on_zenoh_thread,
+    undeclare,
+)
 from gcs.bus.shards import ShardBehind, ShardTable
 from gcs.bus.trust import Conflict, StateStreams, StateVerdict, TrustSettings
 from links.base import VehicleHandle, VehicleTelemetry
@@ -230,7 +237,8 @@ class BusFleet(CommandClient):
         self._entities.append(self._state_sub)
         self._state_poll = loop.create_task(self._poll_states())
         self._entities.append(
-            s.declare_subscriber(self.keys.all_state_batches, self._on_batch_sample))
+            s.declare_subscriber(self.keys.all_state_batches,
+                                 on_zenoh_thread(self._on_batch_sample)))
         self._outbox.start(loop)
         self._shard_task = loop.create_task(self._watch_shards())
         self._entities.append(
@@ -307,7 +315,9 @@ class BusFleet(CommandClient):
             if h is None:
                 self._inbox.reject(key, "unknown_vehicle", f"{vid!r} is not in this mission")
                 return
-            if self._accept(h, msg, key, self.monotonic(), None) is not None:
+            # The bridge whose batches carry the vehicle: this is their (slower) copy.
+            copy = h.link is not None and h.link == msg.source
+            if self._accept(h, msg, key, self.monotonic(), None, copy=copy) is not None:
                 # Believed on the vehicle's own key: its batches from this bridge count now.
                 h._json_source = msg.source
         except Exception as e:
@@ -389,16 +399,21 @@ class BusFleet(CommandClient):
             self._slots.put_many(out)
 
     def _accept(self, h: BusVehicleHandle, msg: VehicleState, key: str, now: float,
-                link: str | None, out: dict[str, VehicleTelemetry] | None = None
-                ) -> StateVerdict | None:
+                link: str | None, out: dict[str, VehicleTelemetry] | None = None,
+                copy: bool = False) -> StateVerdict | None:
         """Judge one state (:mod:`gcs.bus.trust`) and make it the vehicle's telemetry if it
         is believed; ``link``: the bridge whose batch carried it; ``out``: where to leave the
-        telemetry for the state callbacks (the batch hands them over at once). Returns the
+        telemetry for the state callbacks (the batch hands them over at once); ``copy``: it
+        came on the vehicle's key from the bridge whose batches carry the vehicle. Returns the
         verdict if the state is believed (ACCEPT, or DUPLICATE: the sample again), else None."""
         vid = h.vehicle_id
-        verdict = self.streams.judge(vid, msg.source, msg.seq, msg.connected, now, msg.stamp_s)
+        verdict = self.streams.judge(vid, msg.source, msg.seq, msg.connected, now, msg.stamp_s,
+                                     copy)
         if verdict is StateVerdict.DUPLICATE:
             return verdict
+        if verdict is StateVerdict.LATE_COPY:  # benign: counted, not logged, not a conflict
+            self.counters.count_drop("late_copy")
+            return None
         if verdict is StateVerdict.ACCEPT:
             t = telemetry_of(msg, now)
             h._state, h._telemetry = msg, t

@@ -90,7 +90,8 @@ class CommandClient:
         try:
             self._session.get(
                 key,
-                zenoh.handlers.Callback(on_reply, on_done),
+                # On zenoh's own thread (gcs.bus.session.on_zenoh_thread says why).
+                zenoh.handlers.Callback(on_reply, on_done, indirect=False),
                 payload=encode(cmd),
                 encoding=zenoh.Encoding.APPLICATION_JSON,
                 timeout=self.command_timeout_s,

@@ -23,10 +23,10 @@ import asyncio
 import json
 import logging
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import zenoh
 
@@ -44,6 +44,7 @@ __all__ = [
     "build_config",
     "endpoints_arg",
     "listen_locators",
+    "on_zenoh_thread",
     "open_session",
     "open_session_async",
     "undeclare",
@@ -257,6 +258,18 @@ def listen_locators(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]
         if isinstance(locs, list):
             return [str(x) for x in locs]
     return []
+
+
+def on_zenoh_thread(callback: Callable[[Any], Any]) -> zenoh.handlers.Callback:
+    """``callback`` as a handler zenoh calls on its own network thread.
+
+    zenoh-python's default (``indirect``) gives every subscriber, queryable and query its own
+    Python thread, woken for each sample: a link bridge serving 250 vehicles ran 500 of them,
+    and each command query started a new one (the planner's loop waited in ``Thread.start()``
+    for each: control steps 0.8-3 s apart at 1000 vehicles). Use it only for callbacks that do
+    a little work and hand the rest to the loop, as ours do (a blocking callback would stall
+    zenoh's reception)."""
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 @dataclass(frozen=True)

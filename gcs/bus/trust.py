@@ -15,6 +15,12 @@ stream it hears and then believes only that stream's continuation:
   vehicle's liveliness tokens all went away (the bridge closed or died), is unbound: the next
   state binds anew, so that a restarted or replacement bridge is believed.
 
+A state on the vehicle's own key from the bridge whose batches carry the vehicle, behind the
+newest state believed in both ``seq`` and stamp, is that bridge's JSON copy of a sample whose
+batch the planner never judged (batches it could not keep up with are superseded): a
+``late_copy``, ignored like a duplicate (not believed, not counted as a conflict, the stream
+not contested). A state with an old ``seq`` but a newer stamp stays a ``seq_replay``.
+
 A dropped state never becomes the vehicle's telemetry and so never makes it lost. A state that
 says ``connected: false`` (the link's own view) after the stream said connected makes the vehicle
 disconnected only once it has stood for ``disconnect_confirm_s`` with no state of the stream
@@ -53,6 +59,9 @@ class StateVerdict(str, enum.Enum):
     # The very sample already believed, heard again on the other path (a bridge sends each
     # state in its batch and, at a lower rate, on the vehicle's own key): ignored, not counted.
     DUPLICATE = "duplicate"
+    # An older sample of the bound stream on the copy path (see the module docstring):
+    # ignored, not a conflict.
+    LATE_COPY = "late_copy"
 
 
 _RECENT = 32  # accepted samples remembered per vehicle to recognise duplicates
@@ -102,6 +111,7 @@ class _Stream:
     source: str | None = None  # None: unbound
     seq: int = -1
     arrival_s: float = -math.inf  # local monotonic time of the newest accepted state
+    stamp_s: float | None = None  # the newest accepted state's own stamp, s
     down_since_s: float | None = None  # the stream says disconnected since this arrival
     contested_until_s: float = -math.inf
     dropped: int = 0  # since the last report
@@ -134,15 +144,19 @@ class StateStreams:
         connected: bool,
         now_s: float,
         stamp_s: float | None = None,
+        copy: bool = False,
     ) -> StateVerdict:
         """Accept or drop one state of ``vehicle_id`` arriving at ``now_s`` (monotonic, s).
 
         With ``stamp_s`` (the sample's own stamp), the exact sample of the bound stream that
         was already accepted (same source, ``seq`` and ``stamp_s``) is a
-        :attr:`StateVerdict.DUPLICATE`: the caller ignores it. Anything else out of sequence
-        is dropped and counted as before."""
+        :attr:`StateVerdict.DUPLICATE`: the caller ignores it. ``copy``: the state came on
+        the vehicle's own key from the bridge whose batches carry it; one of the bound source
+        behind the newest believed in ``seq`` and stamp is then a
+        :attr:`StateVerdict.LATE_COPY`, ignored too. Anything else out of sequence is dropped
+        and counted as before."""
         with self._lock:
-            return self._judge(vehicle_id, source, seq, connected, now_s, stamp_s)
+            return self._judge(vehicle_id, source, seq, connected, now_s, stamp_s, copy)
 
     def judge_batch(
         self,
@@ -171,17 +185,20 @@ class StateStreams:
         return verdicts, due
 
     def _judge(self, vehicle_id: str, source: str, seq: int, connected: bool, now_s: float,
-               stamp_s: float | None) -> StateVerdict:
+               stamp_s: float | None, copy: bool = False) -> StateVerdict:
         st = self._streams.setdefault(vehicle_id, _Stream())
         if (stamp_s is not None and st.source == source
                 and st.recent.get(seq) == stamp_s):
             return StateVerdict.DUPLICATE
         verdict = self._verdict(st, source, seq, now_s)
+        if (copy and verdict is StateVerdict.SEQ_REPLAY and seq < st.seq
+                and stamp_s is not None and st.stamp_s is not None and stamp_s <= st.stamp_s):
+            return StateVerdict.LATE_COPY
         if verdict is StateVerdict.ACCEPT:
             fresh = st.source != source or now_s - st.arrival_s > self.stale_after_s
             if st.source != source:
                 st.recent.clear()
-            st.source, st.seq, st.arrival_s = source, seq, now_s
+            st.source, st.seq, st.arrival_s, st.stamp_s = source, seq, now_s, stamp_s
             if stamp_s is not None:
                 st.recent[seq] = stamp_s
                 if len(st.recent) > _RECENT:
@@ -218,7 +235,7 @@ class StateStreams:
         with self._lock:
             st = self._streams.get(vehicle_id)
             if st is not None:
-                st.source, st.seq, st.down_since_s = None, -1, None
+                st.source, st.seq, st.down_since_s, st.stamp_s = None, -1, None, None
                 st.recent.clear()
 
     def bound_source(self, vehicle_id: str) -> str | None:

@@ -42,6 +42,7 @@ _OUTCOME_EXIT = {
     "refused": ExitCode.REFUSED,
     "failed": ExitCode.ABORTED,
     "not all landed": ExitCode.ABORTED,
+    "vehicles left": ExitCode.ABORTED,
     "interrupted": ExitCode.INTERRUPTED,
 }
 

@@ -23,6 +23,7 @@ from gcs.cli import service_commands
 from gcs.cli.blas import single_threaded_blas
 from gcs.cli.common import ExitCode, SubcommandParser, UserError
 from gcs.cli.outputs import prepare_outputs
+from gcs.cli.switching import prompt_thread_switches
 
 __all__ = ["BROKEN_PIPE", "SHAPE_NAMES", "main", "version"]
 
@@ -159,6 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default: the process's arguments), run the subcommand, return its exit
     status."""
     single_threaded_blas()  # before any subcommand imports numpy
+    prompt_thread_switches()  # the loop beside zenoh's threads (switching.py says why)
     try:
         parser = _parser()
         args = parser.parse_args(argv)

@@ -6,12 +6,10 @@ vehicles reached directly through a link, across the zenoh bus, or simulated in 
 control steps at the mission's rate, each one the same :class:`~gcs.flight.step.ControlStep`
 (telemetry -> estimate -> plan -> observe -> log).
 
-Vehicle loss: a vehicle that is not ``connected()`` (silent for the link's timeout) or whose
-estimator track ended leaves the formation at once, and the planner reallocates the others to an
-N-1 formation on the same step. Its failsafe makes it hold and land where it is, so until it is
-heard again the spot where it was last seen is an obstacle to the others (a small sphere). If it
-is heard again it is told to hold and land, or rejoins when the mission says
-``timeouts.rejoin: true``.
+Vehicle loss (:mod:`gcs.flight.losses`): a vehicle that falls silent, whose track ends, or that
+leaves by itself (its autopilot or link lands or disarms it in flight,
+:mod:`gcs.flight.departures`) leaves the formation at once; the others reallocate to N-1 on the
+same step and keep away from where it was last seen. With none left the mission aborts.
 
 On cancellation (Ctrl-C) and on any failure after take-off, everyone still flying is told to land.
 """
@@ -19,7 +17,6 @@ On cancellation (Ctrl-C) and on any failure after take-off, everyone still flyin
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import logging
 import math
@@ -30,7 +27,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gcs.estimation import SwarmEstimator
+from gcs.flight.departures import DepartureWatch, FlightStateSource, HandleStates
 from gcs.flight.landing import LandingMixin, MissionAborted
+from gcs.flight.losses import LossMixin
 from gcs.flight.preflight import preflight_problems
 from gcs.flight.requests import OperatorRequests
 from gcs.flight.roster import Connectivity, allocation_of, slots_of
@@ -47,7 +46,6 @@ from gcs.flight.tracker import MissionTracker
 from gcs.flight.verdict import SafetyJudge
 from gcs.flight.waiting import missing_by_shard, shard_of, waiting_message
 from gcs.formation.allocation import FAST_MIN_N, warm_up
-from gcs.formation.obstacles import Sphere
 from gcs.formation.planner import Planner, PlannerConfig, PlanStep
 from gcs.formation.safety import FilterReport, SafetyFilter
 from gcs.mission.status import (
@@ -68,11 +66,10 @@ __all__ = ["FlightRules", "MissionAborted", "Phase", "Supervisor"]
 
 log = logging.getLogger(__name__)
 
-LOST_RADIUS_M = 0.15  # a lost vehicle, as an obstacle: about a Crazyflie's size plus margin
-LOST_INFLUENCE_M = 0.6  # its d_0
 TAKEOFF_HOP_M = 0.3  # m: how high the autopilots take off before the filtered climb
 CLIMB_SPEED = 0.4  # m/s: the filtered climb
 TIMING_NOTE_S = 5.0  # s: at most one "timing:" event this often
+NAMED_FALLBACK = 3  # vehicles named in one safety_fallback event (the rest counted)
 VERTICAL_GAIN = 2.0  # 1/s: vertical speed per metre from the target height
 
 
@@ -92,6 +89,9 @@ class FlightRules:
             removed vehicle out of its world, so nothing is left flying there.
         max_concurrent_commands: at most this many vehicles' commands (arm, take-off, ...) in
             flight at once; a thousand at once fill the links' UDP queues and time out.
+        departure_debounce_s: a vehicle flying on set points whose telemetry says landing, on
+            the ground or disarmed (its autopilot's failsafe, its link's watchdog) for this
+            long, s, has left the formation by itself (:mod:`gcs.flight.departures`).
     """
 
     takeoff_tolerance_m: float = 0.15
@@ -99,13 +99,14 @@ class FlightRules:
     status_period_s: float = 0.0
     judge_final_states: bool = False
     max_concurrent_commands: int = 100
+    departure_debounce_s: float = 1.0
 
 
 StatusListener = Callable[[MissionStatus], None]
 EventListener = Callable[[MissionEvent, "str | None", str], None]  # (event, vehicle, detail)
 
 
-class Supervisor(LandingMixin):
+class Supervisor(LossMixin, LandingMixin):
     def __init__(
         self,
         mission: Mission,
@@ -121,6 +122,7 @@ class Supervisor(LandingMixin):
         planner_config: PlannerConfig | None = None,
         rules: FlightRules | None = None,
         requests: OperatorRequests | None = None,
+        flight_states: FlightStateSource | None = None,
     ):
         self.mission = mission
         self.handles = dict(handles)
@@ -154,8 +156,12 @@ class Supervisor(LandingMixin):
         self._on_event = on_event
         self.active: list[str] = list(self.handles)
         self.lost: set[str] = set()
+        self.departed: dict[str, str] = {}  # lost vehicles that left by themselves -> why
         self._airborne: set[str] = set()
         self._velocity_control = False  # the vehicles follow our set points (not take-off)
+        self._landing = False  # land_all began: the vehicles come down because we say so
+        self._flight_states = flight_states or HandleStates(self.handles)
+        self._departures = DepartureWatch(self.active, self.rules.departure_debounce_s)
         self._fallback: set[str] = set()  # vehicles the safety filter flew on its fallback
         self._timing_told = -math.inf  # when the last timing note was told
         self._breach_told = False
@@ -404,55 +410,6 @@ class Supervisor(LandingMixin):
             self._safety_events(None)
             self._publish(force=False)
 
-    def _check_losses(self, now: float) -> None:
-        gone = self._links.sweep(self.clock.now()).union(self.estimator.ended(now))
-        left = [vid for vid in self.active if vid in gone] if gone else []
-        self.active[:] = [vid for vid in self.active if vid not in gone] if left else self.active
-        for vid in left:
-            self.lost.add(vid)
-            self.tracker.vehicles_lost.append(vid)
-            self._event(MissionEvent.VEHICLE_LOST, "left the formation", vid)
-        for vid in sorted(self.lost):
-            h = self.handles[vid]
-            tel = h.telemetry()
-            if h.connected() and tel is not None and now - tel.received_s < 0.5:
-                self.lost.discard(vid)
-                self.estimator.forget(vid)  # its old track ended; the next sample starts anew
-                if self.mission.timeouts.rejoin:
-                    self.active.append(vid)
-                    self._event(MissionEvent.VEHICLE_BACK, "rejoins the formation", vid)
-                    self._background(self._guard(h.start_velocity_control(), vid))
-                else:
-                    self._event(MissionEvent.VEHICLE_BACK, "told to hold and land", vid)
-                    self._background(self._hold_and_land(h))
-
-    def _lost_obstacles(self) -> tuple[Sphere, ...]:
-        """Where each lost vehicle was last seen, as a sphere the others keep away from."""
-        out = []
-        for vid in sorted(self.lost):
-            tel = self.handles[vid].telemetry()
-            if tel is not None and tel.position is not None and np.all(np.isfinite(tel.position)):
-                out.append(Sphere(tuple(float(x) for x in tel.position), LOST_RADIUS_M,
-                                  influence=LOST_INFLUENCE_M))
-        return tuple(out)
-
-    def _background(self, coro: Awaitable[None]) -> None:
-        task = asyncio.ensure_future(coro)
-        self._tasks.add(task)
-        task.add_done_callback(self._tasks.discard)
-
-    async def _guard(self, coro: Awaitable[None], vid: str) -> None:
-        try:
-            await coro
-        except CommandError as exc:
-            self._event(MissionEvent.COMMAND_FAILED, str(exc), vid)
-
-    async def _hold_and_land(self, h: VehicleHandle) -> None:
-        with contextlib.suppress(CommandError):
-            await h.hold()
-        with contextlib.suppress(CommandError):
-            await h.land()
-
     async def fly_goals(self) -> None:
         self._publish(phase=Phase.GOALS, message="flying")
         goal_started = self.clock.now()
@@ -485,13 +442,21 @@ class Supervisor(LandingMixin):
                 self._publish_step(goal, belief, obs, plan)
 
     def _safety_events(self, report: FilterReport | None) -> None:
-        """Tell the operator when a vehicle starts flying on the filter's fallback, and of the
-        first breach of a safety distance (at most once each, so a bad spell is one line)."""
+        """Tell the operator when vehicles start flying on the filter's fallback (one event per
+        step, naming the first few: a thousand vehicles' spell is not a thousand lines), and
+        of the first breach of a safety distance (at most once each, so a bad spell is one
+        line)."""
         if report is not None:
             now = set(report.infeasible)
-            for vid in sorted(now - self._fallback):
-                self._event(MissionEvent.SAFETY_FALLBACK, "safety constraints cannot all be met:"
-                            " flying out of them", vid)
+            entered = sorted(now - self._fallback)
+            if entered:
+                one = entered[0] if len(entered) == 1 else None
+                named, more = entered[:NAMED_FALLBACK], len(entered) - NAMED_FALLBACK
+                who = ("" if one is not None
+                       else f"{', '.join(named)} and {more} more: " if more > 0
+                       else f"{', '.join(named[:-1])} and {named[-1]}: ")
+                self._event(MissionEvent.SAFETY_FALLBACK, f"{who}safety constraints cannot all "
+                            "be met: flying out of them", one)
             self._fallback = now
             # The measured timing is beyond what the filter covers (slowed): one line per
             # spell of TIMING_NOTE_S, not one per step.
@@ -570,7 +535,7 @@ class Supervisor(LandingMixin):
                 self.tracker.stranded = tuple(f"{v}: {o.describe()}" for v, o
                                               in self.final_states().items() if not o.down)
             self.tracker.completed = (self.tracker.goals_reached == self.tracker.goals_total
-                                      and not self.tracker.stranded)
+                                      and not self.tracker.stranded and not self.departed)
             self._publish(phase=Phase.DONE, message=self.tracker.outcome_message())
         except MissionAborted as exc:
             self.tracker.failure = str(exc)

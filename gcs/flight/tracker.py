@@ -52,6 +52,10 @@ class MissionTracker:
     # Vehicles that did not end landed and disarmed, with how each ended ("c: lost in the air,
     # armed ..."): the run is then not "completed" whatever it reached.
     stranded: tuple[str, ...] = ()
+    # Vehicles that left the formation by themselves, with why ("uav3: landing by itself (mode
+    # LAND)": their autopilot or link landed or disarmed them): the run is then not "completed"
+    # whatever the others reached.
+    departed: list[str] = field(default_factory=list)
     first_violation: SafetyViolation | None = None
     live_goals: LiveGoalLog | None = None  # every live goal received (OperatorRequests.attach)
     live: LiveGoal | None = None  # the live goal flown now
@@ -172,10 +176,14 @@ class MissionTracker:
         """Advance to the next goal if the barycenter is within tolerance of the current one
         (xy); :attr:`last_arrival` then names the goal reached."""
         goal = self.current_goal
-        if goal is None or len(positions) == 0:
+        p = np.asarray(positions, dtype=float).reshape(-1, 3)
+        # Only vehicles with a position count (one rejoining has none yet): a NaN barycenter
+        # compared as "not farther than the tolerance" and reported a goal 54 m away reached.
+        p = p[np.isfinite(p).all(axis=1)]
+        if goal is None or len(p) == 0:
             return False
-        b = np.asarray(positions, dtype=float).mean(axis=0)
-        if float(np.linalg.norm((b - goal)[:2])) > self.tolerance:
+        b = p.mean(axis=0)
+        if not float(np.linalg.norm((b - goal)[:2])) <= self.tolerance:
             return False
         if self.live is not None:
             live, self.live = self.live, None
@@ -196,6 +204,8 @@ class MissionTracker:
             return "failed" if self.took_off else "refused"
         if self.stranded:
             return "not all landed"
+        if self.departed:
+            return "vehicles left"
         if self.completed:
             return "completed"
         if self.done:
@@ -206,6 +216,8 @@ class MissionTracker:
         """The final status line of a run that landed normally."""
         if self.stranded:
             return "not landed and disarmed: " + "; ".join(self.stranded)
+        if self.departed:
+            return "left the formation by themselves: " + "; ".join(self.departed)
         if self.completed:
             return "mission complete"
         if self.done and self.goals_skipped:

@@ -24,7 +24,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import ConfigDict, Field
 
-from gcs.formation.obstacles import Obstacle, Room
+from gcs.formation.obstacles import Obstacle, Room, Sphere, sphere_distances
 
 __all__ = [
     "Gains",
@@ -219,7 +219,22 @@ def obstacle_forces(
     rot = np.zeros((n, 3))
     d_min = np.full(n, np.inf)
     to_goal = np.asarray(goal, dtype=float)[None, :2] - positions[:, :2]
+    spheres = [o for o in obstacles if isinstance(o, Sphere)]
+    if spheres:  # all at once (a lost shard is hundreds of them): the same sums
+        d, nod = sphere_distances(positions, spheres)  # (N, M), (N, M, 3)
+        d0 = np.array([gains.d0 if o.influence is None else o.influence for o in spheres])
+        d_min = np.minimum(d_min, d.min(axis=1))
+        dc = np.maximum(d, gains.min_distance)
+        mag = np.where(d <= d0[None, :], gains.k_r * (1.0 / dc - 1.0 / d0[None, :]) / dc**2, 0.0)
+        rep += np.einsum("nm,nmd->nd", mag, nod)
+        det = nod[:, :, 0] * to_goal[:, 1, None] - nod[:, :, 1] * to_goal[:, 0, None]
+        w = np.where(det >= 0.0, 1.0, -1.0) * math.pi * gains.v_max / dc
+        w = np.where(d < d0[None, :], w, 0.0)
+        rot[:, 0] += -(w * nod[:, :, 1]).sum(axis=1)
+        rot[:, 1] += (w * nod[:, :, 0]).sum(axis=1)
     for obs in obstacles:
+        if isinstance(obs, Sphere):
+            continue
         d, nod = obs.distance_normal(positions)
         d_min = np.minimum(d_min, d)
         d0 = obs.influence if obs.influence is not None else gains.d0

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Box", "Cylinder", "Obstacle", "Room", "Sphere"]
+__all__ = ["Box", "Cylinder", "Obstacle", "Room", "Sphere", "sphere_distances"]
 
 _EPS = 1e-12
 _BOX_NORMALS = np.concatenate([-np.eye(3), np.eye(3)])  # faces x-, y-, z-, x+, y+, z+
@@ -44,6 +44,24 @@ class Sphere:
         rel = q - np.asarray(self.center)
         norm, n = _unit(rel, np.array([1.0, 0.0, 0.0]))
         return norm - self.radius, n
+
+
+def sphere_distances(q: np.ndarray, spheres: list[Sphere]) -> tuple[np.ndarray, np.ndarray]:
+    """Every sphere at once: ``d`` ((N, M) m) and ``nOD`` ((N, M, 3)), as each sphere's
+    :meth:`Sphere.distance_normal` gives them column by column (the centre: +x).
+
+    A swarm that lost a shard has hundreds of lost vehicles, each a sphere
+    (:data:`gcs.flight.supervisor.LOST_RADIUS_M`): one call per sphere was a third of a
+    1000-vehicle planner's step."""
+    centers = np.array([s.center for s in spheres], dtype=float).reshape(-1, 3)
+    radii = np.array([s.radius for s in spheres], dtype=float)
+    rel = np.asarray(q, dtype=float)[:, None, :] - centers[None, :, :]
+    norm = np.sqrt(np.einsum("nmd,nmd->nm", rel, rel))
+    ok = norm > _EPS
+    unit = np.empty_like(rel)
+    unit[ok] = rel[ok] / norm[ok][:, None]
+    unit[~ok] = (1.0, 0.0, 0.0)
+    return norm - radii[None, :], unit
 
 
 @dataclass(frozen=True)

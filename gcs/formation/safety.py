@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from gcs.formation.braking import BrakingModel
 from gcs.formation.controller import saturate
-from gcs.formation.obstacles import Obstacle, Room
+from gcs.formation.obstacles import Obstacle, Room, Sphere, sphere_distances
 from gcs.formation.safety_settings import SafetySettings
 from gcs.formation.timing import TimingGuard
 
@@ -349,8 +349,19 @@ class SafetyFilter:
         everything = self.obstacles + extra
         memory.obstacle_planes = np.full((len(everything), len(p), 4), np.nan)
         prev_planes = None if self._prev is None else self._prev.obstacle_planes
+        # The spheres' distances all at once (a lost shard is hundreds of them, each near few
+        # vehicles): the loop below then skips those near nobody.
+        sphere_at = [o for o, obs in enumerate(everything) if isinstance(obs, Sphere)]
+        d_spheres = (sphere_distances(p, [everything[o] for o in sphere_at])[0]
+                     if sphere_at else None)
+        column = {o: c for c, o in enumerate(sphere_at)}
         for o, obs in enumerate(everything):
-            d_now, _ = obs.distance_normal(p)
+            c = column.get(o)
+            if c is not None:
+                assert d_spheres is not None
+                d_now = d_spheres[:, c]
+            else:
+                d_now, _ = obs.distance_normal(p)
             near = np.flatnonzero(d_now < d_obs + reach)
             dn = d_obs[near]
             if not len(near):

@@ -27,7 +27,8 @@ measures at each step into what the filter allows for:
   speed, or a step came later than the hold allowed for, the admissible speed is lowered until
   it fits (every bound above is proportional to the speed), at least to ``_SLOWEST`` of
   ``v_max``; it recovers by ``_RECOVERY`` of ``v_max`` per second. Each time the timing goes
-  beyond what the filter covers, the step's report says so (``timing``: an event).
+  beyond what the filter covers (a hold longer than the longest allowed for, or the speed
+  lowered), the step's report says so (``timing``: an event); an early step does not.
 
 Units: s, m, m/s.
 """
@@ -118,13 +119,16 @@ class TimingGuard:
             lo, hi = self._hold
             was = self._hold_jitter  # what the holds allowed for was planned with
             over = max(0.0, elapsed + was - hi)
-            if elapsed + was > hi + 1e-9 or elapsed - was < lo - 1e-9:
-                # Name the hold it may really have (the jitter both ways), not the interval
-                # alone: an interval inside the window can still give a hold outside it.
+            if over > 1e-9:
+                # Only a hold longer than the longest allowed for is beyond what the filter
+                # covers (it slows the swarm, below). An early step with a wide jitter (a hold
+                # that may be shorter than the shortest) slows nothing and is not noted: at
+                # 1000 vehicles it was a note every 5 s of the whole flight. The hold named is
+                # the one it may really have with its jitter, not the interval alone.
                 notes.append(f"a control step came {1e3 * elapsed:.0f} ms after the last: with "
-                             f"{1e3 * was:.0f} ms of jitter its hold is "
-                             f"{1e3 * max(elapsed - was, 0.0):.0f}..{1e3 * (elapsed + was):.0f}"
-                             f" ms, outside the {1e3 * lo:.0f}..{1e3 * hi:.0f} ms allowed for")
+                             f"{1e3 * was:.0f} ms of jitter its hold may be "
+                             f"{1e3 * (elapsed + was):.0f} ms, longer than the {1e3 * hi:.0f} "
+                             f"ms allowed for ({1e3 * lo:.0f}..{1e3 * hi:.0f} ms)")
             self._intervals.append(min(elapsed, _MAX_HOLD_PERIODS * self.period_s))
         self._last_t = now
         top = max(self._intervals, default=self.period_s)

@@ -287,6 +287,9 @@ OUTCOMES = {
     "landed before the last goal": "an operator asked everyone to land",
     "not all landed": "the goals were flown, but a vehicle did not end landed and disarmed (lost "
                       "in the air, still armed: vehicles_final says which and how)",
+    "vehicles left": "the goals were flown, but a vehicle left the formation by itself (its "
+                     "autopilot or link landed or disarmed it in flight: vehicles_lost names "
+                     "it, its vehicle_lost event says why)",
     "refused": "nothing took off: vehicles not heard in time, the preflight check refused the "
                "start positions, or a vehicle refused to arm (failure says why)",
     "failed": "the mission was aborted after take-off (failure says why)",

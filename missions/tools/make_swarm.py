@@ -63,10 +63,19 @@ def swarm_mission(n: int = 1000, groups: int = 4, base_port: int = 14600, *,
         "  tolerance: 0.5",
         "  timeout_s: 600",
         f"control: {{rate_hz: {control_hz:g}}}",
-        "timeouts: {connect_s: 120, vehicle_lost_s: 2.0, takeoff_s: 120, land_s: 120}",
+        # rejoin: a shard whose telemetry stalls for the loss time on a loaded machine (its
+        # vehicles hover on the link's expiring set points meanwhile) flies on once heard
+        # again, instead of 250 vehicles told to land.
+        "timeouts: {connect_s: 120, vehicle_lost_s: 2.0, takeoff_s: 120, land_s: 120,",
+        "          rejoin: true}",
         # Set points go planner -> router -> gcs link -> UDP -> vehicle: the filter allows for
         # that path's delay and its spread (docs/safety.md).
         f"safety: {{latency_s: {latency_s:g}, latency_jitter_s: {latency_jitter_s:g}}}",
+        # Through a router on a loaded machine a whole shard's telemetry can arrive 0.6-0.8 s
+        # after its stamp for seconds on end (take-off, with a thousand vehicles' commands in
+        # flight): with the default 0.5 s every such sample was refused as stale and the
+        # shard's tracks ended. The safety filter allows for each sample's real age.
+        "estimator: {max_age_s: 1.0}",
     ]
     return "\n".join(lines) + "\n"
 

@@ -6,7 +6,8 @@
   mission flies to completion and ``gcs watch`` and ``gcs web`` through the router show every
   vehicle.
 - heavy: missions/swarm1000.yaml (on free ports), 1000 vehicles in 4 sim + 4 link shards and
-  one planner through a plain-TCP ``gcs router``, to completion, safe, all 1000 watched.
+  one planner through a plain-TCP ``gcs router``, to completion, safe, all 1000 watched (4 cores
+  or more); and what 2 cores sustain: 500 vehicles in 2 shards, at 10 Hz, to completion.
 - the shard syntax and the router's one-line errors (no flight).
 """
 
@@ -79,8 +80,9 @@ def test_two_shards_fly_through_a_tls_router(tmp_path: Path) -> None:
 @pytest.mark.skipif((os.cpu_count() or 1) < 4, reason=(
     "1000 vehicles as 9 processes (4 sim, 4 link shards, the planner) and a router need more "
     f"than this machine's {os.cpu_count()} cores: on 2 they arm, take off and fly the goal "
-    "phase at 8-9 Hz, but the telemetry-to-set-point time reaches 0.6 s and the link bridges' "
-    "watchdogs land the shards (README, scale-out)"))
+    "phase with none lost, but at 7-8 Hz with the machine at ~190 %, and the safety filter "
+    "slows them to 0.05-0.1 m/s for the timing it does not cover: no completion within the "
+    "goal timeout (README, scale-out; test_five_hundred_vehicles... flies what 2 cores sustain)"))
 def test_a_thousand_vehicles_in_four_shards_through_a_router(tmp_path: Path) -> None:
     ms = make_swarm()
     assert SWARM1000.read_text() == ms.swarm_mission(), "regenerate missions/swarm1000.yaml"
@@ -149,3 +151,29 @@ def test_router_errors_are_one_line() -> None:
     bad = router("--listen", "foo/127.0.0.1:1")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
     assert "bad --listen endpoint" in bad.stderr and "tcp/HOST:PORT" in bad.stderr
+
+
+@pytest.mark.heavy
+def test_five_hundred_vehicles_in_two_shards_at_the_control_rate(tmp_path: Path) -> None:
+    """What this 2-core machine sustains (README, scale-out): 500 vehicles in 2 sim + 2 link
+    shards through a router complete safely, none lost, at the mission's 10 Hz."""
+    ms = make_swarm()
+    ports = free_udp_range(2)
+    mission = tmp_path / "swarm500.yaml"
+    mission.write_text(ms.swarm_mission(500, 2, ports[0], name="scale500"))
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    f = fly(tmp_path, mission, shard_slices(500, 2), router=("--listen", endpoint),
+            bus=("--connect", endpoint), timeout_s=600, watch_s=20,
+            sim_args=("--physics-hz", "50", *LARGE_SWARM_PARAMS))
+    assert f.returncode == 0, (f.summary, f.tails())
+    assert f.summary["completed"] and f.summary["safe"], f.summary
+    assert not f.summary["vehicles_lost"], f.summary["vehicles_lost"][:10]
+    periods = sorted(step_periods(f.log, "goals"))
+    assert periods, "no goal-phase step in the log"
+    # The control rate held: the median step period within 20 % of the mission's 100 ms (the
+    # timing itself is the bench's to measure; this only says the loop was not starved).
+    median = periods[len(periods) // 2]
+    print(f"\n500 vehicles: goal phase step period p50 {median * 1e3:.0f} ms; "
+          f"CPU s {f.cpu_s}")
+    assert median < 0.12, f"goal-phase steps {median * 1e3:.0f} ms apart (median)"
+    assert len(f.watched_vehicles()) == 500, sorted(f.watched_vehicles())[:5]

@@ -469,3 +469,18 @@ def test_set_points_still_fly_under_the_policy(bus: Bus) -> None:
             np.testing.assert_allclose(v2.last_velocity, [0.2, 0.0, 0.0])
 
     run(main())
+
+
+def test_a_link_learns_that_a_planner_serves_the_status(bus: Bus) -> None:
+    """A link bridge resends its vehicles' JSON states when a planner appears, which it sees
+    as a status queryable matching its querier (gcs.bus.link_bridge): the policy lets that
+    declaration reach a link, which never queries."""
+
+    async def main() -> None:
+        q = bus.s["link-1"].declare_querier(KEYS.status_query)
+        try:
+            await wait_until(lambda: q.matching_status.matching)
+        finally:
+            q.undeclare()
+
+    run(main())

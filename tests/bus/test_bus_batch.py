@@ -338,3 +338,130 @@ def test_a_vehicle_claimed_by_two_bridges_batches_stays_with_the_first():
                 s.close()
 
     run(main())
+
+
+def test_the_json_beside_the_batches_scales_with_the_vehicles_served():
+    """At most about 50 JSON states per second per bridge by default (1 Hz up to 50 vehicles,
+    0.2 Hz at 250); an explicit rate is kept. Every vehicle's first JSON goes out within a
+    second (in one of 16 phases, not all in one burst), its first three at most a second
+    apart; then, at 0.2 Hz, no vehicle sends more than two in 5 s (at the old 1 Hz: five)."""
+
+    async def main() -> None:
+        planner_s, ep = listening_session()
+        link_s = connecting_session(ep, mode="client")
+        try:
+            few, many = MemoryLink([f"f{k}" for k in range(10)]), MemoryLink(
+                [f"m{k}" for k in range(250)])
+            seen: dict[str, int] = {}
+
+            def on_json(sample) -> None:
+                vid = KEYS.vehicle_id_of(str(sample.key_expr))
+                seen[vid] = seen.get(vid, 0) + 1
+
+            sub = planner_s.declare_subscriber(KEYS.all_states, on_json)
+            async with (
+                LinkBridge(link_s, few, KEYS, name="few") as b_few,
+                LinkBridge(link_s, many, KEYS, name="many") as b_many,
+                LinkBridge(link_s, MemoryLink(["x1"]), KEYS, name="fixed",
+                           vehicle_state_rate_hz=5.0) as b_fixed,
+            ):
+                assert b_few.vehicle_state_rate_hz == 1.0
+                assert b_many.vehicle_state_rate_hz == pytest.approx(0.2)
+                assert b_fixed.vehicle_state_rate_hz == 5.0
+                await asyncio.sleep(0.5)  # the subscription reaches the bridges' session
+                loop = asyncio.get_running_loop()
+                ids = list(many.vehicles())
+
+                async def report_for(seconds: float) -> None:
+                    end = loop.time() + seconds
+                    while loop.time() < end:
+                        for vid in ids:
+                            many.vehicle(vid).report([1.0, 2.0, 3.0])
+                        await asyncio.sleep(0.1)
+
+                await report_for(3.5)  # the first three of each: in their phase, 1 s apart
+                assert set(seen) == set(ids)
+                seen.clear()
+                await report_for(5.0)
+                counts = [seen.get(vid, 0) for vid in ids]
+                assert max(counts) <= 2, sorted(seen.items(), key=lambda kv: -kv[1])[:5]
+                assert sum(counts) <= 1.5 * 250 * 0.2 * 5.0  # spread: about 50 per second
+            sub.undeclare()
+        finally:
+            link_s.close()
+            planner_s.close()
+
+    run(main())
+
+
+def test_what_tools_show_and_a_new_planner_send_the_json_at_once():
+    """With a slow JSON period (100 s here, after each vehicle's first three): an armed
+    vehicle's JSON goes out at once; a planner that starts after the bridge believes no batch
+    entry until a JSON state named the bridge, and gets one from every vehicle soon after its
+    status queryable appears."""
+
+    async def main() -> None:
+        from gcs.bus.planner_side import StatusService
+
+        planner_s, ep = listening_session()
+        link_s = connecting_session(ep, mode="client")
+        try:
+            ids = ["v1", "v2", "v3"]
+            link = MemoryLink(ids)
+            json_states: list[VehicleState] = []
+            sub = planner_s.declare_subscriber(
+                KEYS.all_states,
+                lambda s: json_states.append(decode(s.payload.to_bytes(), VehicleState)))
+            async with LinkBridge(link_s, link, KEYS, name="link-1",
+                                  vehicle_state_rate_hz=0.01):
+
+                def first_jsons() -> bool:
+                    for v in ids:
+                        link.vehicle(v).report([1.0, 2.0, 3.0])
+                    return {s.vehicle_id for s in json_states} == set(ids)
+
+                await wait_until(first_jsons)
+
+                def fast_ones_done() -> bool:  # a vehicle's first three are 1 s apart at most
+                    for v in ids:
+                        link.vehicle(v).report([1.0, 2.0, 3.0])
+                    return all(sum(s.vehicle_id == v for s in json_states) >= 3 for v in ids)
+
+                await wait_until(fast_ones_done)
+                armed = {"v2": True}  # MemoryVehicle.report sends the fields it is given
+
+                def report_all() -> None:
+                    for v in ids:
+                        link.vehicle(v).report([1.0, 2.0, 3.0], armed=armed.get(v, False))
+
+                def armed_json() -> bool:
+                    report_all()
+                    return any(s.vehicle_id == "v2" and s.armed for s in json_states)
+
+                await wait_until(armed_json)
+                # A planner now: the vehicles' first JSON states went out before it existed.
+                async with BusFleet(planner_s, KEYS, ids, loss_timeout_s=5.0) as fleet:
+
+                    def unconfirmed() -> bool:
+                        report_all()
+                        return fleet.counters.dropped.get("unconfirmed_source", 0) >= 3 * len(ids)
+
+                    await wait_until(unconfirmed)
+                    assert all(h.link is None for h in fleet.handles.values())
+                    status = StatusService(planner_s, KEYS)
+                    await status.start()
+                    try:
+                        def all_batched() -> bool:
+                            report_all()
+                            return all(h.link == "link-1" and h.connected()
+                                       for h in fleet.handles.values())
+
+                        await wait_until(all_batched)
+                    finally:
+                        await status.close()
+            sub.undeclare()
+        finally:
+            link_s.close()
+            planner_s.close()
+
+    run(main())

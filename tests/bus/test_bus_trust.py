@@ -120,6 +120,70 @@ def test_conflicts_are_reported_at_a_bounded_rate():
     assert c is not None and c.dropped == 1
 
 
+def test_a_late_copy_of_the_batches_stream_is_ignored_not_a_conflict():
+    """A bridge's JSON copy of a sample whose batch the planner superseded unjudged arrives
+    behind the stream: ignored (late_copy), the stream not contested. An old number with a
+    newer stamp, from anyone, or on the batch path, is still a replay."""
+    s = streams()
+    assert s.judge("v1", "b", 10, True, 0.0, 1.0) is A
+    assert s.judge("v1", "b", 12, True, 0.2, 1.2) is A
+    assert s.judge("v1", "b", 11, True, 0.3, 1.1, copy=True) is StateVerdict.LATE_COPY
+    assert s.judge("v1", "b", 12, True, 0.3, 1.2, copy=True) is StateVerdict.DUPLICATE
+    assert not s.contested("v1", 0.3) and s.dropped("v1") == {}
+    assert s.report_due("v1", 0.3) is None
+    assert s.judge("v1", "b", 11, True, 0.4, 1.3, copy=True) is StateVerdict.SEQ_REPLAY
+    assert s.judge("v1", "b", 11, True, 0.4, 1.1) is StateVerdict.SEQ_REPLAY
+    assert s.judge("v1", "x", 11, True, 0.4, 1.1, copy=True) is StateVerdict.FOREIGN_SOURCE
+    assert s.judge("v1", "b", 12, True, 0.4, 1.15, copy=True) is StateVerdict.SEQ_REPLAY
+    assert s.contested("v1", 0.5)
+    assert s.dropped("v1") == {"seq_replay": 3, "foreign_source": 1}
+
+
+def test_late_json_copies_are_counted_not_reported():
+    """On a fleet: a copy behind the stream on the vehicle's own key, from the bridge whose
+    batches carry it, counts as late_copy (no conflict event, no warning line)."""
+
+    async def main() -> None:
+        planner_s, ep = listening_session()
+        link_s = connecting_session(ep, mode="client")
+        try:
+            link = MemoryLink(["v1"])
+            events: list[BusEvent] = []
+            watch = planner_s.declare_subscriber(
+                KEYS.events, lambda s: events.append(decode(s.payload.to_bytes(), BusEvent)))
+            async with (
+                LinkBridge(link_s, link, KEYS, name="link-1") as bridge,
+                BusFleet(planner_s, KEYS, ["v1"], loss_timeout_s=5.0) as fleet,
+            ):
+                h = fleet.handles["v1"]
+
+                def batched() -> bool:
+                    link.vehicle("v1").report([1.0, 1.0, 1.0])
+                    return h.link == "link-1" and h.state.seq >= 5
+
+                await wait_until(batched)
+                old = h.state
+                late = VehicleState(**{**old.model_dump(), "seq": old.seq - 3,
+                                       "stamp_s": old.stamp_s - 0.5})
+                pub = link_s.declare_publisher(KEYS.state("v1"))
+                for _ in range(3):
+                    pub.put(encode(late))
+                await wait_until(lambda: fleet.counters.dropped.get("late_copy", 0) >= 3)
+                link.vehicle("v1").report([1.0, 1.0, 1.0])
+                await asyncio.sleep(0.2)
+                assert fleet.streams.dropped("v1") == {}
+                assert not fleet.streams.contested("v1", fleet.monotonic())
+                assert not any(e.event is EventKind.STATE_CONFLICT for e in events)
+                assert h.state.source == bridge.name and h.state.seq > old.seq - 3
+                pub.undeclare()
+            watch.undeclare()
+        finally:
+            link_s.close()
+            planner_s.close()
+
+    run(main())
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
 def test_settings_are_checked(bad: float):
     with pytest.raises(ValueError, match="disconnect_confirm_s"):

@@ -57,7 +57,7 @@ def test_watchdog_holds_then_lands_and_a_command_hands_back():
 
 def test_settings_for_a_control_rate():
     s = GuardSettings.for_rate(20.0)
-    assert s.max_age_s == pytest.approx(0.4) and s.hold_after_s == pytest.approx(0.5)
+    assert s.max_age_s == pytest.approx(0.4) and s.hold_after_s == pytest.approx(1.0)
     slow = GuardSettings.for_rate(2.0)
     assert slow.max_age_s == pytest.approx(1.75) and slow.hold_after_s == pytest.approx(2.5)
     with pytest.raises(ValueError):

@@ -160,3 +160,37 @@ def test_a_command_slower_than_the_track_timeout_loses_nobody() -> None:
     summary = asyncio.run(sup.run()).as_dict()
     assert summary["completed"] and summary["vehicles_lost"] == []
     assert np.all(world.state.position[:, 2] <= mission.arena.lo[2] + 0.02)
+
+
+def test_vehicles_entering_the_fallback_are_one_event_per_step(tmp_path: Path) -> None:
+    """A thousand vehicles entering the filter's fallback on one step were a thousand events
+    (step log, bus, status): now one per step, naming the first few; one vehicle alone reads
+    as before (its id as the event's vehicle)."""
+    from gcs.formation.safety import FilterReport
+
+    mission = load_mission(SHORT)
+    events: list[tuple[MissionEvent, str | None, str]] = []
+    sup, _ = _supervisor(mission, tmp_path / "log.jsonl",
+                         on_event=lambda e, v, d: events.append((e, v, d)))
+
+    def step(*infeasible: str) -> list[tuple[MissionEvent, str | None, str]]:
+        events.clear()
+        sup._safety_events(FilterReport(0.0, 0, (), 0, tuple(infeasible)))
+        return list(events)
+
+    what = "safety constraints cannot all be met: flying out of them"
+    fb = MissionEvent.SAFETY_FALLBACK
+    assert step("uav3") == [(fb, "uav3", what)]
+    assert step("uav3") == []  # the same spell
+    assert step("uav3", "uav7") == [(fb, "uav7", what)]
+    assert step() == []
+    assert step("uav7", "uav3") == [(fb, None, f"uav3 and uav7: {what}")]
+    assert step("uav3", "uav7", "uav9", "uav1") == [(fb, None, f"uav1 and uav9: {what}")]
+    many = [f"uav{k}" for k in range(100, 145)]
+    assert step(*many) == [(fb, None, f"uav100, uav101, uav102 and 42 more: {what}")]
+    assert step() == [] and step("b", "a", "c") == [(fb, None, f"a, b and c: {what}")]
+    sup.control.log_writer.close()  # type: ignore[union-attr]
+    logged = [e for e in read_log(tmp_path / "log.jsonl").events
+              if e.get("event") == "safety_fallback"]
+    assert len(logged) == 6 and logged[0]["detail"] == f"uav3: {what}"
+    assert logged[-1]["detail"] == f"a, b and c: {what}"

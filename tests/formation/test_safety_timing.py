@@ -23,6 +23,7 @@ from gcs.app.fastsim.timing import LinkTiming, TimingDraws
 from gcs.formation.braking import BrakingModel
 from gcs.formation.safety import SafetyFilter
 from gcs.formation.safety_settings import SafetySettings, VehicleResponse
+from gcs.formation.timing import TimingGuard
 from gcs.mission import parse_mission
 
 TIMING = LinkTiming(setpoint_latency_s=0.03, setpoint_jitter_s=0.05, step_jitter_s=0.03,
@@ -80,3 +81,30 @@ def test_old_telemetry_slows_the_swarm_and_says_so() -> None:
     assert slow.report.speed_limit_mps < 1.0
     assert "admissible speed" in slow.report.timing
     assert np.linalg.norm(slow.velocity, axis=1).max() <= slow.report.speed_limit_mps + 1e-9
+
+
+def test_an_early_step_with_wide_jitter_is_no_note_but_a_late_one_is() -> None:
+    """An early step's hold may be shorter than the shortest allowed for: that slows nothing,
+    so it is not beyond what the filter covers (it was a note every 5 s of a 1000-vehicle
+    run). A step later than the longest hold allowed for still is, and slows the swarm."""
+    period = 0.1
+    guard = TimingGuard(SafetySettings(latency_jitter_s=0.05), period, 1.0,
+                        BrakingModel(VehicleResponse(), period))
+    t = 0.0
+    for _ in range(5):  # steady steps, one period apart
+        plan = guard.step(t, 2, np.array([0.01, 0.01]))
+        assert not plan.note
+        t += period
+    lo, hi = plan.hold_lo_s, plan.hold_hi_s
+    early = 0.02  # minus the 50 ms of jitter: a hold that may be shorter than lo
+    assert early - 0.05 < lo
+    t += early - period
+    plan = guard.step(t, 2, np.array([0.01, 0.01]))
+    assert plan.note == ""
+    assert plan.speed_mps == 1.0 and plan.report_speed == np.inf
+    t += 0.35  # with the jitter, longer than the longest hold allowed for
+    assert hi < 0.35 + 0.05
+    plan = guard.step(t, 2, np.array([0.01, 0.01]))
+    assert "a control step came 350 ms after the last" in plan.note
+    assert "longer than the" in plan.note
+    assert plan.speed_mps < 1.0

@@ -56,6 +56,10 @@ class SimOptions:
     # Vehicle removals, by simulated time (s) -> vehicle id: the vehicle falls silent (it is
     # lost), is taken out of the world, and the others reallocate to N-1.
     removals: Mapping[float, str] = field(default_factory=dict)
+    # Autopilot failsafes, by simulated time (s) -> vehicle id(s): the vehicle's autopilot
+    # lands it by itself then (FastWorld.failsafe_land), as a low battery, an offboard loss or
+    # a geofence would; the supervisor sees it only in the telemetry.
+    failsafe_lands: Mapping[float, str | tuple[str, ...]] = field(default_factory=dict)
     # Live goal changes, by simulated time (s) -> goal (x, y, z).
     goal_changes: Mapping[float, tuple[float, float, float]] = field(default_factory=dict)
     max_time_s: float | None = None
@@ -120,12 +124,15 @@ def simulate(mission: Mission, options: SimOptions | None = None) -> SimResult:
         estimator=estimator, feed=feed,
         observer=TruthObserver(world, cfg.obstacles, cfg.room,
                                SafetyJudge(cfg.safety, cfg.obstacles, cfg.room)),
-        planner_config=cfg,
+        planner_config=cfg, flight_states=world,
         rules=FlightRules(takeoff_tolerance_m=_TAKEOFF_TOLERANCE_M, offloop_allocation=False,
                           status_period_s=1.0),
     )
     for t, vid in sorted(opts.removals.items()):
         world.at(t, lambda vid=vid: world.remove(vid))
+    for t, who in sorted(opts.failsafe_lands.items()):
+        for vid in (who,) if isinstance(who, str) else who:
+            world.at(t, lambda vid=vid: world.failsafe_land(vid))
     for t, g in sorted(opts.goal_changes.items()):
         world.at(t, lambda g=g: _live_goal(sup, g))
     wall0 = time.perf_counter()

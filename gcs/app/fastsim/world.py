@@ -3,10 +3,11 @@
 :class:`FastWorld` is the other side of the vehicle interface in fast time. Each vehicle is a
 :class:`FastVehicle` (a :class:`links.base.VehicleHandle`) that behaves like a small autopilot:
 arming, a vertical climb to the take-off altitude, velocity set points, hold, a vertical landing
-that ends on the floor, and disarming after it has landed. The world advances in blocks of one
-control period: at the start of a block each vehicle's command is computed from its mode and
-held for the block's dynamics steps (zero-order hold, as a set point is held between control
-steps), then saturated to ``v_max``.
+that ends on the floor, and disarming after it has landed; :meth:`FastWorld.failsafe_land` is an
+autopilot's own failsafe (battery, offboard loss, geofence) landing a vehicle by itself. The
+world advances in blocks of one control period: at the start of a block each vehicle's command
+is computed from its mode and held for the block's dynamics steps (zero-order hold, as a set
+point is held between control steps), then saturated to ``v_max``.
 
 What the estimator sees comes through :class:`SimulatedTelemetry`: the true state sampled at the
 telemetry rate and passed through the mission's ``telemetry_faults``; with no faults, the truth
@@ -30,6 +31,7 @@ import numpy as np
 from gcs.app.fastsim.timing import TimingDraws
 from gcs.app.faults import FaultInjector
 from gcs.estimation import SwarmPrediction
+from gcs.flight.departures import IN_AIR, LANDING, ON_GROUND
 from gcs.flight.sensing import Observation
 from gcs.flight.tracker import MissionTracker
 from gcs.flight.verdict import SafetyJudge
@@ -105,6 +107,8 @@ class FastWorld:
         self.setpoint = np.zeros((n, 3))
         self.takeoff_z = np.zeros(n)
         self.t = 0.0
+        self._generation = 0  # counts removals (rows change)
+        self._state_rows: tuple[tuple[str, ...], int, np.ndarray] | None = None
         self._timers: list[tuple[float, int, Callable[[], None]]] = []
         self._timer_seq = 0
         self.listeners: list[Callable[[float, np.ndarray, list[str]], None]] = []
@@ -220,6 +224,30 @@ class FastWorld:
     def row(self, vid: str) -> int | None:
         return self._index.get(vid)
 
+    def failsafe_land(self, vid: str) -> None:
+        """Vehicle ``vid``'s autopilot lands it by itself, as a PX4 failsafe (battery, offboard
+        loss, geofence) does: mode LAND, set points ignored, disarmed once landed."""
+        k = self.row(vid)
+        if k is not None and self.armed[k]:
+            self.set_mode(k, Mode.LAND)
+
+    def flight_states(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Armed bits and landed states (:data:`gcs.flight.departures.LANDED_CODES`) of ``ids``
+        now, as :class:`FastVehicle` reports them, on whole arrays (a
+        :class:`gcs.flight.departures.FlightStateSource`); not in the world: False, unknown."""
+        key, cached = tuple(ids), self._state_rows
+        if cached is None or cached[0] != key or cached[1] != self._generation:
+            cached = self._state_rows = (key, self._generation, np.fromiter(
+                (self._index.get(v, -1) for v in key), dtype=np.intp, count=len(key)))
+        rows = cached[2]
+        there, r = rows >= 0, rows[rows >= 0]
+        armed, landed = np.zeros(len(rows), dtype=bool), np.zeros(len(rows), dtype=np.int8)
+        armed[there] = self.armed[r]
+        mode = self.mode[r]
+        landed[there] = np.where(~np.isnan(self.landed_at[r]) | (mode == Mode.IDLE), ON_GROUND,
+                                 np.where(mode == Mode.LAND, LANDING, IN_AIR))
+        return armed, landed
+
     def remove(self, vid: str) -> None:
         """Take a vehicle out of the world (it is lost: silent from now on)."""
         k = self.row(vid)
@@ -232,6 +260,7 @@ class FastWorld:
             setattr(self, name, getattr(self, name)[keep])
         self.ids.pop(k)
         self._index = {v: i for i, v in enumerate(self.ids)}
+        self._generation += 1
 
     def positions(self, ids: Sequence[str]) -> np.ndarray:
         """True positions of ``ids`` now, (N, 3) m (NaN for a vehicle not in the world)."""
@@ -276,6 +305,8 @@ class FastVehicle(VehicleHandle):
         mode = Mode(int(w.mode[k]))
         if not math.isnan(w.landed_at[k]) or (mode == Mode.IDLE):
             landed = LandedState.ON_GROUND
+        elif mode == Mode.LAND:
+            landed = LandedState.LANDING  # as PX4's EXTENDED_SYS_STATE until touchdown
         else:
             landed = LandedState.IN_AIR
         return VehicleTelemetry(
