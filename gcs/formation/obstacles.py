@@ -51,7 +51,7 @@ def sphere_distances(q: np.ndarray, spheres: list[Sphere]) -> tuple[np.ndarray, 
     :meth:`Sphere.distance_normal` gives them column by column (the centre: +x).
 
     A swarm that lost a shard has hundreds of lost vehicles, each a sphere
-    (:data:`gcs.flight.supervisor.LOST_RADIUS_M`): one call per sphere was a third of a
+    (:data:`gcs.flight.losses.LOST_RADIUS_M`): one call per sphere was a third of a
     1000-vehicle planner's step."""
     centers = np.array([s.center for s in spheres], dtype=float).reshape(-1, 3)
     radii = np.array([s.radius for s in spheres], dtype=float)
