@@ -22,7 +22,7 @@ from gcs.bus.schema import (
     decode,
     encode,
 )
-from gcs.bus.session import QOS_COMMAND
+from gcs.bus.session import QOS_COMMAND, on_zenoh_thread
 from links.base import CommandError, CommandTimeout
 
 __all__ = ["CommandClient"]
@@ -90,8 +90,7 @@ class CommandClient:
         try:
             self._session.get(
                 key,
-                # On zenoh's own thread (gcs.bus.session.on_zenoh_thread says why).
-                zenoh.handlers.Callback(on_reply, on_done, indirect=False),
+                on_zenoh_thread(on_reply, on_done),
                 payload=encode(cmd),
                 encoding=zenoh.Encoding.APPLICATION_JSON,
                 timeout=self.command_timeout_s,

@@ -260,8 +260,10 @@ def listen_locators(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]
     return []
 
 
-def on_zenoh_thread(callback: Callable[[Any], Any]) -> zenoh.handlers.Callback:
-    """``callback`` as a handler zenoh calls on its own network thread.
+def on_zenoh_thread(callback: Callable[[Any], Any],
+                    drop: Callable[[], Any] | None = None) -> zenoh.handlers.Callback:
+    """``callback`` (and ``drop``, when the handler ends: a query's last reply) as a handler
+    zenoh calls on its own network thread.
 
     zenoh-python's default (``indirect``) gives every subscriber, queryable and query its own
     Python thread, woken for each sample: a link bridge serving 250 vehicles ran 500 of them,
@@ -269,7 +271,7 @@ def on_zenoh_thread(callback: Callable[[Any], Any]) -> zenoh.handlers.Callback:
     for each: control steps 0.8-3 s apart at 1000 vehicles). Use it only for callbacks that do
     a little work and hand the rest to the loop, as ours do (a blocking callback would stall
     zenoh's reception)."""
-    return zenoh.handlers.Callback(callback, indirect=False)
+    return zenoh.handlers.Callback(callback, drop, indirect=False)
 
 
 @dataclass(frozen=True)

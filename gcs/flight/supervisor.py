@@ -451,10 +451,13 @@ class Supervisor(LossMixin, LandingMixin):
             entered = sorted(now - self._fallback)
             if entered:
                 one = entered[0] if len(entered) == 1 else None
-                named, more = entered[:NAMED_FALLBACK], len(entered) - NAMED_FALLBACK
-                who = ("" if one is not None
-                       else f"{', '.join(named)} and {more} more: " if more > 0
-                       else f"{', '.join(named[:-1])} and {named[-1]}: ")
+                if one is not None:  # the event's vehicle id names it
+                    who = ""
+                elif len(entered) <= NAMED_FALLBACK:
+                    who = f"{', '.join(entered[:-1])} and {entered[-1]}: "
+                else:
+                    who = (f"{', '.join(entered[:NAMED_FALLBACK])} and "
+                           f"{len(entered) - NAMED_FALLBACK} more: ")
                 self._event(MissionEvent.SAFETY_FALLBACK, f"{who}safety constraints cannot all "
                             "be met: flying out of them", one)
             self._fallback = now
