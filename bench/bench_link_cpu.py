@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import socket
@@ -104,14 +105,18 @@ async def _child(args: argparse.Namespace) -> dict:
     print(json.dumps({"measuring": True}), flush=True)  # the parent reads the sim's CPU now
     cpu0, t0 = time.process_time(), loop.time()
     period = 1.0 / args.setpoint_hz if args.setpoint_hz > 0 else None
+    batched = getattr(link, "batched", contextlib.nullcontext)
     k = 0
     while loop.time() - t0 < args.seconds:
         if period is None:
             await asyncio.sleep(0.1)
             continue
         k += 1
-        for i, h in enumerate(handles):
-            h.set_velocity(np.array((0.1 * ((i + k) % 3 - 1), 0.05, 0.0)))
+        # One control step's set points in one block, as the bridge applies a set-point batch
+        # (a baseline link without ``batched`` sends each at once).
+        with batched():
+            for i, h in enumerate(handles):
+                h.set_velocity(np.array((0.1 * ((i + k) % 3 - 1), 0.05, 0.0)))
         await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
     cpu, wall = time.process_time() - cpu0, loop.time() - t0
     c1 = link.counters()

@@ -5,7 +5,8 @@ UDP port as a ``gcs sim`` shard does) with N vehicles at ``--telemetry-hz`` (def
 ``--physics-hz`` (default 50 Hz). This script is the ground station: one UDP socket that reads
 the telemetry (MAVLink headers, HEARTBEAT and LOCAL_POSITION_NED decoded by hand, nothing else)
 and sends every vehicle a SET_POSITION_TARGET_LOCAL_NED at ``--setpoint-hz`` (10 Hz, one frame
-per datagram, all vehicles at once per control tick, as ``gcs link`` does), switches them to
+per datagram, all vehicles at once per control tick, as ``gcs link`` does; ``--packed``: in
+datagrams of at most 1000 bytes, as a link batching per address sends them), switches them to
 OFFBOARD and arms them through COMMAND_LONG; the set points climb to 3 m and fly a 2 m circle.
 Once every vehicle is armed, in OFFBOARD and above 1 m, the simulator's CPU time (user+system
 from /proc) is counted over a window.
@@ -26,11 +27,15 @@ ground, telemetry runs at 1 Hz and physics at 20 Hz, so reading and handling the
 ``--inprocess`` measures the same work without sockets or a second process, immune to a busy
 machine: the swarm core, the encoders and the datagram parser of one process, driven through
 10 s of simulated flight (every vehicle's set point at 10 Hz as frames, all telemetry encoded),
-CPU time by ``time.process_time``; the old and the new paths alike.
+CPU time by ``time.process_time``; the old and the new paths alike. ``--packed`` also measures
+it with each step's set points packed into datagrams of at most 1000 bytes (as a link
+batching per shared-port address sends them), and reports both feeds.
 
     .venv/bin/python -m bench.bench_sim_cpu                      # N=250, both paths
     .venv/bin/python -m bench.bench_sim_cpu --vehicles 100 --window 5
     .venv/bin/python -m bench.bench_sim_cpu --inprocess
+    .venv/bin/python -m bench.bench_sim_cpu --inprocess --packed   # also set points packed
+    .venv/bin/python -m bench.bench_sim_cpu --only fast --packed   # live, set points packed
     .venv/bin/python -m bench.bench_sim_cpu --receive-only --only fast-asyncio   # then --only fast
 """
 
@@ -49,6 +54,8 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from links.mavlink.packing import PACKED_DATAGRAM_BYTES
+
 ROOT = Path(__file__).resolve().parents[1]
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 HEARTBEAT, LOCAL_POSITION_NED = 0, 32
@@ -58,6 +65,7 @@ CLIMB_M = 3.0
 RADIUS_M = 2.0
 OMEGA = 0.3  # rad/s around the circle
 TYPE_MASK = 64 | 128 | 256 | 2048  # position + velocity + yaw; no acceleration, no yaw rate
+PACKED_DATAGRAM = PACKED_DATAGRAM_BYTES  # what a link packs a step's set points into
 
 
 @dataclass(frozen=True)
@@ -185,9 +193,10 @@ def measure(args: argparse.Namespace, label: str) -> Result:
             if t0 is None:
                 t0 = now
             if now >= next_sp:
-                for frame in ground.setpoints(now - t0):
-                    sock.sendto(frame, sim_addr)
-                    sent += 1
+                frames = ground.setpoints(now - t0)
+                sent += len(frames)
+                for data in pack_datagrams(frames) if args.packed else frames:
+                    sock.sendto(data, sim_addr)
                 next_sp += 1.0 / args.setpoint_hz
                 if next_sp < now:
                     next_sp = now + 1.0 / args.setpoint_hz
@@ -248,10 +257,28 @@ def child(argv: list[str], baseline: bool, drain: bool = True) -> int:
     return cli.main(argv)
 
 
+def pack_datagrams(frames: list[bytes], limit: int = PACKED_DATAGRAM) -> list[bytes]:
+    """``frames`` concatenated into datagrams of at most ``limit`` bytes (a frame never split),
+    as a link packs one step's set points for one shared-port address."""
+    out: list[bytes] = []
+    chunk = bytearray()
+    for frame in frames:
+        if chunk and len(chunk) + len(frame) > limit:
+            out.append(bytes(chunk))
+            chunk.clear()
+        chunk += frame
+    if chunk:
+        out.append(bytes(chunk))
+    return out
+
+
 def inprocess(n: int, fast: bool, telemetry_hz: float, physics_hz: float,
-              setpoint_hz: float, seconds: float = 10.0) -> float:
+              setpoint_hz: float, seconds: float = 10.0, packed: bool = False) -> float:
     """CPU % of one core to simulate ``n`` flying vehicles for ``seconds`` of simulated time:
-    set points in (as frames, through the datagram parser), telemetry out (encoded)."""
+    set points in (as frames, through the datagram parser), telemetry out (encoded).
+
+    ``packed``: a step's set points arrive packed into datagrams of at most 1000 bytes (many frames
+    each, as a link that batches per address sends them), else one frame per datagram."""
     import numpy as np
 
     from sim.mavlink.codec import DatagramParser, VehicleEncoder
@@ -281,7 +308,11 @@ def inprocess(n: int, fast: bool, telemetry_hz: float, physics_hz: float,
         for step in range(first, first + steps):
             now = step * dt
             if step % every == 0 and now > 1.2:
-                frames = prepared[(step - first) // every] if prepared else ground.setpoints(now)
+                if prepared:
+                    frames = prepared[(step - first) // every]
+                else:
+                    frames = ground.setpoints(now)
+                    frames = pack_datagrams(frames) if packed else frames
                 for frame in frames:
                     feed(frame, now)
             if step == round(1.6 / dt):
@@ -301,6 +332,8 @@ def inprocess(n: int, fast: bool, telemetry_hz: float, physics_hz: float,
         raise RuntimeError("the in-process swarm did not take off")
     steps = round(seconds / dt)
     prepared = [ground.setpoints((warm + k) * dt) for k in range(0, steps, every)]
+    if packed:
+        prepared = [pack_datagrams(frames) for frames in prepared]
     c0 = time.process_time()
     fly(warm, steps, prepared)
     return 100.0 * (time.process_time() - c0) / seconds
@@ -317,6 +350,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", choices=LABELS, default=None)
     parser.add_argument("--inprocess", action="store_true",
                         help="measure the same work in this process, without sockets")
+    parser.add_argument("--packed", action="store_true",
+                        help="each step's set points packed into "
+                             f"~{PACKED_DATAGRAM}-byte datagrams (many frames each); with "
+                             "--inprocess both feeds are measured and reported")
     parser.add_argument("--receive-only", action="store_true",
                         help="vehicles on the ground, 1 Hz telemetry, 20 Hz physics: the set "
                              "points coming in are (nearly) all the simulator does")
@@ -364,15 +401,19 @@ def main_inprocess(args: argparse.Namespace) -> int:
     if args.only == "fast-asyncio":
         raise SystemExit("--inprocess has no sockets: use --only baseline or --only fast")
     labels = [args.only] if args.only else ["baseline", "fast"]
-    results = {}
-    for label in labels:
-        cpu = inprocess(args.vehicles, label == "fast", args.telemetry_hz, args.physics_hz,
-                        args.setpoint_hz, args.window)
-        results[label] = cpu
-        print(f"in-process {label:9s} N={args.vehicles}: {cpu:5.1f} % of one core "
-              f"({cpu / args.vehicles:.3f} % per vehicle)", flush=True)
-    if len(results) == 2:
-        print(f"CPU: baseline / fast = {results['baseline'] / max(results['fast'], 1e-9):.2f}x")
+    feeds = [False, True] if args.packed else [False]
+    for packed in feeds:
+        feed = f"packed <= {PACKED_DATAGRAM} B datagrams" if packed else "one frame per datagram"
+        results = {}
+        for label in labels:
+            cpu = inprocess(args.vehicles, label == "fast", args.telemetry_hz, args.physics_hz,
+                            args.setpoint_hz, args.window, packed=packed)
+            results[label] = cpu
+            print(f"in-process {label:9s} N={args.vehicles} set points {feed}: {cpu:5.1f} % "
+                  f"of one core ({cpu / args.vehicles:.3f} % per vehicle)", flush=True)
+        if len(results) == 2:
+            ratio = results["baseline"] / max(results["fast"], 1e-9)
+            print(f"CPU ({feed}): baseline / fast = {ratio:.2f}x")
     return 0
 
 

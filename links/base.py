@@ -13,6 +13,7 @@ queues. Commands are coroutines that either return once the vehicle accepted the
 from __future__ import annotations
 
 import abc
+import contextlib
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -223,3 +224,8 @@ class Link(abc.ABC):
 
     @abc.abstractmethod
     def counters(self) -> LinkCounters: ...
+
+    def batched(self) -> contextlib.AbstractContextManager[None]:
+        """A block whose sends (set points to many vehicles) may leave together at its end;
+        a link that cannot gain from that sends at once (this default)."""
+        return contextlib.nullcontext()

@@ -100,38 +100,39 @@ class Envelope:
     def clip_velocity(self, velocity: np.ndarray, position: np.ndarray | None) -> np.ndarray:
         """The set point the link sends instead of ``velocity`` ((3,) m/s ENU) for a vehicle at
         ``position`` ((3,) m ENU, or None when unknown: speed limit only)."""
-        u = np.asarray(velocity, dtype=float).reshape(3).copy()
-        if not np.all(np.isfinite(u)):
+        # Plain floats, as in outside_by: this runs on every set point of every vehicle.
+        if type(velocity) is not np.ndarray or velocity.shape != (3,):
+            velocity = np.asarray(velocity, dtype=float).reshape(3)
+        u = list(_xyz(velocity))
+        if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
             return np.zeros(3)
-        if (
-            self.lo is not None
-            and self.hi is not None
-            and position is not None
-            and np.all(np.isfinite(position))
-        ):
-            p = np.asarray(position, dtype=float).reshape(3)
-            up = (np.asarray(self.hi) - self.margin_m - p) / self.horizon_s
-            down = (np.asarray(self.lo) + self.margin_m - p) / self.horizon_s
-            u = np.minimum(u, np.maximum(up, 0.0))
-            u = np.maximum(u, np.minimum(down, 0.0))
-        speed = float(np.linalg.norm(u))
+        if self.lo is not None and self.hi is not None and position is not None:
+            p = _xyz(position)
+            if math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]):
+                m, h = self.margin_m, self.horizon_s
+                for k in range(3):
+                    up = (self.hi[k] - m - p[k]) / h
+                    down = (self.lo[k] + m - p[k]) / h
+                    u[k] = max(min(u[k], max(up, 0.0)), min(down, 0.0))
+        speed = math.hypot(*u)
         if speed > self.v_max:
-            u *= self.v_max / speed
-        return u
+            f = self.v_max / speed
+            u = [c * f for c in u]
+        return np.array(u)
 
     def outside_by(self, position: np.ndarray) -> float:
         """How far ``position`` is outside the room, m (0 inside, inf without a room check
         possible: non-finite input)."""
         # Plain floats: this runs on every telemetry sample of every vehicle (the link's receive
         # path), where numpy's per-call overhead on 3-vectors costs ten times the arithmetic.
-        p = _xyz(position)
-        if not all(math.isfinite(c) for c in p):
+        x, y, z = _xyz(position)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             return math.inf
-        if self.lo is None or self.hi is None:
+        lo, hi = self.lo, self.hi
+        if lo is None or hi is None:
             return 0.0
-        return math.hypot(
-            *(max(lo - c, c - hi, 0.0) for c, lo, hi in zip(p, self.lo, self.hi, strict=True))
-        )
+        return math.hypot(max(lo[0] - x, x - hi[0], 0.0), max(lo[1] - y, y - hi[1], 0.0),
+                          max(lo[2] - z, z - hi[2], 0.0))
 
     def beyond_fence(self, position: np.ndarray) -> bool:
         return self.outside_by(position) > self.fence_m
@@ -193,11 +194,14 @@ class Plausibility:
 
     def _accept(self, p: tuple[float, float, float], t: float) -> Verdict:
         self._last, self._last_t = p, t
-        return Verdict(True)
+        return _BELIEVED
 
     def _reject(self, kind: str, reason: str) -> Verdict:
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
         return Verdict(False, reason)
+
+
+_BELIEVED = Verdict(True)
 
 
 def _xyz(position: np.ndarray | tuple[float, float, float]) -> tuple[float, float, float]:

@@ -151,8 +151,9 @@ class VehicleGuard:
 
     def clip(self, velocity: np.ndarray, position: np.ndarray | None) -> np.ndarray:
         env = self.settings.envelope
-        u = np.asarray(velocity, dtype=float).reshape(3)
-        return u if env is None else env.clip_velocity(u, position)
+        if env is not None:
+            return env.clip_velocity(velocity, position)
+        return np.asarray(velocity, dtype=float).reshape(3)
 
     # commands and the watchdog
 

@@ -21,6 +21,7 @@ planner appeared (:meth:`BatchServer._reconfirm_json`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -47,7 +48,7 @@ from gcs.bus.batch_columns import (
     encode_state_columns,
 )
 from gcs.bus.schema import PayloadError, VehicleState, encode
-from links.base import LandedState, VehicleTelemetry
+from links.base import LandedState, Link, VehicleTelemetry
 
 if TYPE_CHECKING:
     from gcs.bus.fleet_batch import BatchQueue
@@ -207,6 +208,7 @@ class BatchServer:
     _log: RateLimitedLog
     _inbox: Inbox[Any]
     _vehicles: dict[str, Any]
+    _links: list[Link]
     _closed: bool
     _loop: asyncio.AbstractEventLoop | None
     _batch_pub: zenoh.Publisher | None
@@ -411,14 +413,18 @@ class BatchServer:
         now = self._loop.time()
         vehicles, observe, apply = self._vehicles, self._on_setpoint, self._apply
         vel, flags, state_seq = c.velocity, c.flags, c.state_seq
-        for i, vid in enumerate(c.ids):
-            v = vehicles.get(vid)
-            if v is None:
-                self._inbox.reject(key, "unknown_vehicle", f"{vid!r} not served")
-                continue
-            try:
-                q = state_seq[i] if flags[i] & F_STATE_SEQ else None
-                if apply(v, q, vel[i], now) and observe is not None:
-                    observe(vid, c.setpoint(i))
-            except Exception as e:  # a handle's bug must not stop the others
-                self._consumer_error(e)
+        with contextlib.ExitStack() as held:
+            # The whole batch's set points leave each link together (links.base.Link.batched).
+            for link in self._links:
+                held.enter_context(link.batched())
+            for i, vid in enumerate(c.ids):
+                v = vehicles.get(vid)
+                if v is None:
+                    self._inbox.reject(key, "unknown_vehicle", f"{vid!r} not served")
+                    continue
+                try:
+                    q = state_seq[i] if flags[i] & F_STATE_SEQ else None
+                    if apply(v, q, vel[i], now) and observe is not None:
+                        observe(vid, c.setpoint(i))
+                except Exception as e:  # a handle's bug must not stop the others
+                    self._consumer_error(e)

@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 LOST_LAND_TIMEOUT_S = 5.0  # how long a lost vehicle's land command may take before we give up
 LAND_SPEED = 0.3  # m/s: the filtered descent before the autopilots land
 LAND_HANDOVER_M = 0.25  # m above the floor: where the autopilots take the landing over
+VERTICAL_GAIN = 2.0  # 1/s: vertical speed per metre from the target height (climb and descent)
 ASIDE_SPEED = 0.3  # m/s: the horizontal move to a clear spot
 ASIDE_GAIN = 2.0  # 1/s: horizontal speed per metre from the clear spot
 ASIDE_TOLERANCE_M = 0.05  # m: a vehicle this close to its clear spot comes down
@@ -115,8 +116,6 @@ class LandingMixin:
         take-off tolerance of the handover height, and each one moved aside is on its clear
         spot; False if ``deadline`` (s, clock) came first. Without a vehicle to move aside,
         the same set points as :meth:`Supervisor._filtered_vertical` (straight down)."""
-        from gcs.flight.supervisor import VERTICAL_GAIN  # (it imports this module)
-
         target = floor + LAND_HANDOVER_M
         tol = self.rules.takeoff_tolerance_m
         safety = self.mission.safety

@@ -101,9 +101,20 @@ class LossMixin:
         return tuple(out)
 
     def _background(self: Supervisor, coro: Awaitable[None]) -> None:
-        task = asyncio.ensure_future(coro)
+        """Run ``coro`` (a vehicle's commands) beside the control loop, at most
+        ``max_concurrent_commands`` of them at once."""
+        task = asyncio.ensure_future(self._gated(coro))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+
+    async def _gated(self: Supervisor, coro: Awaitable[None]) -> None:
+        try:
+            async with self._command_gate:
+                await coro
+        finally:
+            close = getattr(coro, "close", None)
+            if close is not None:  # cancelled while it waited: it never started
+                close()
 
     async def _guard(self: Supervisor, coro: Awaitable[None], vid: str) -> None:
         try:

@@ -28,7 +28,7 @@ import numpy as np
 
 from gcs.estimation import SwarmEstimator
 from gcs.flight.departures import DepartureWatch, FlightStateSource, HandleStates
-from gcs.flight.landing import LandingMixin, MissionAborted
+from gcs.flight.landing import VERTICAL_GAIN, LandingMixin, MissionAborted
 from gcs.flight.losses import LossMixin
 from gcs.flight.preflight import preflight_problems
 from gcs.flight.requests import OperatorRequests
@@ -70,7 +70,6 @@ TAKEOFF_HOP_M = 0.3  # m: how high the autopilots take off before the filtered c
 CLIMB_SPEED = 0.4  # m/s: the filtered climb
 TIMING_NOTE_S = 5.0  # s: at most one "timing:" event this often
 NAMED_FALLBACK = 3  # vehicles named in one safety_fallback event (the rest counted)
-VERTICAL_GAIN = 2.0  # 1/s: vertical speed per metre from the target height
 
 
 @dataclass(frozen=True)
@@ -88,7 +87,9 @@ class FlightRules:
             in the air, still armed) is not completed (live: ``gcs start``); fast time takes a
             removed vehicle out of its world, so nothing is left flying there.
         max_concurrent_commands: at most this many vehicles' commands (arm, take-off, ...) in
-            flight at once; a thousand at once fill the links' UDP queues and time out.
+            flight at once, per phase's batch and for the vehicles coming back after a loss
+            (rejoin or hold and land); a thousand at once fill the links' UDP queues and time
+            out.
         departure_debounce_s: a vehicle flying on set points whose telemetry says landing, on
             the ground or disarmed (its autopilot's failsafe, its link's watchdog) for this
             long, s, has left the formation by itself (:mod:`gcs.flight.departures`).
@@ -171,6 +172,9 @@ class Supervisor(LossMixin, LandingMixin):
         self._last_status: float | None = None
         self._links = Connectivity(self.handles, 0.5 * self.period)  # within one step
         self._tasks: set[asyncio.Future[None]] = set()
+        # The commands of vehicles that come back (a whole shard at once, after a stall) share
+        # the limit of every other batch of commands (FlightRules.max_concurrent_commands).
+        self._command_gate = asyncio.Semaphore(max(1, self.rules.max_concurrent_commands))
 
     @property
     def planner(self) -> Planner:

@@ -246,7 +246,9 @@ class MissionTracker:
             final_formation_error_m=fin(self.final_formation_error),
             reallocations=self.reallocations,
             distance_flown_m=round(self.distance_flown, 3),
-            vehicles_lost=tuple(self.vehicles_lost),
+            # Each vehicle once, in the order first lost (one that rejoined and was lost
+            # again is one vehicle: a 1000-vehicle summary listed 2811 losses).
+            vehicles_lost=tuple(dict.fromkeys(self.vehicles_lost)),
             failure=self.failure,
             safe=self.first_violation is None,
             first_violation=self.first_violation,

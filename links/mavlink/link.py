@@ -14,7 +14,7 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 from links.base import (
     CommandError,
@@ -29,6 +29,7 @@ from links.clock import Clock, LoopClock
 from links.mavlink.commands import Params
 from links.mavlink.core import CommandDone, LinkCore, LinkNotice, Transmit
 from links.mavlink.options import MavlinkOptions, parse_endpoint, with_uri_key
+from links.mavlink.packing import DatagramPacker
 from links.mavlink.parameters import ParamValue
 from links.mavlink.transports import Address, Transport, make_transport
 from links.mavlink.vehicle import MavlinkVehicle
@@ -76,6 +77,9 @@ class MavlinkLink(Link):
         self._wake: asyncio.Future[None] | None = None  # set: the timer task wakes up now
         self._sleeping_until = math.inf
         self._open = False
+        # Frames one flush sends to one address share datagrams (links.mavlink.packing).
+        self._packer = DatagramPacker() if self._transport.datagrams else None
+        self._held = 0  # > 0: inside batched(), flushes wait for its end
 
     # ---- Link API --------------------------------------------------------------------------
 
@@ -155,21 +159,41 @@ class MavlinkLink(Link):
 
     # ---- the core's outputs ----------------------------------------------------------------
 
+    @contextlib.contextmanager
+    def batched(self) -> Iterator[None]:
+        """Hold every flush until the block ends, then flush once: the set points a block
+        gives many vehicles leave together (few datagrams per address, not one each)."""
+        self._held += 1
+        try:
+            yield
+        finally:
+            self._held -= 1
+            if not self._held:
+                self.flush()
+
     def flush(self) -> None:
         """Carry out everything the core asked for: send, deliver, answer."""
+        if self._held:
+            return
         core = self.core
+        packer = self._packer
         out = core.take()
         while out:
             for item in out:
                 if isinstance(item, VehicleTelemetry):
                     self._deliver(self._emit_state, item)
                 elif isinstance(item, Transmit):
-                    self._transmit(item)
+                    if packer is None or not packer.add(item):
+                        self._transmit(item)
                 elif isinstance(item, LinkNotice):
                     self._deliver(self._emit_event, item.vehicle_id, item.event, item.detail)
                 else:
                     self._answer(item)
             out = core.take()
+            if not out and packer:
+                # (A failed send may make the core answer or send more: round again.)
+                packer.send(self._transport.send, core.transmitted)
+                out = core.take()
         if core.timers_changed:
             core.timers_changed = False
             wake = self._wake

@@ -64,6 +64,7 @@ class SerialUnavailable(RuntimeError):
 
 class Transport(abc.ABC):
     fixed_peer: bool = False  # every send goes to the same place (addr is ignored)
+    datagrams: bool = False  # each send is one datagram (frames to one address may share one)
 
     def __init__(self) -> None:
         self.send_errors = 0
@@ -112,6 +113,8 @@ class AddressInUse(OSError):
 
 
 class _UdpBase(Transport):
+    datagrams = True
+
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__()
         self.endpoint = endpoint

@@ -50,7 +50,15 @@ class VehicleEncoder:
 
     def encode(self, msg: mavlink.MAVLink_message | PackedMessage) -> bytes:
         if isinstance(msg, PackedMessage):
-            return self.encode_payload(msg.get_msgId(), msg.crc_extra, msg.payload())
+            if self.fast and (self.signing is None or self.signing.state is None):
+                # encode_payload's unsigned branch, inline: most frames a sender makes
+                payload = msg.payload()  # first: a value that does not fit takes no seq
+                mav = self._mav
+                seq = mav.seq
+                mav.seq = (seq + 1) % 256
+                return frame_v2(msg.msg_id, msg.crc_extra, payload, seq, self.system_id,
+                                self.component_id)
+            return self.encode_payload(msg.msg_id, msg.crc_extra, msg.payload())
         if self._unsigned():
             return self.encode_payload(msg.get_msgId(), msg.crc_extra, payload_of(msg))
         if self.signing is not None:

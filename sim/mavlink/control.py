@@ -20,7 +20,7 @@ import numpy as np
 from .coordinates import wrap_pi
 from .physics import PlantCommand, PlantState
 
-__all__ = ["ControlGains", "ControlTargets", "control"]
+__all__ = ["ROW_WIDTH", "ControlGains", "ControlTargets", "control", "num"]
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,21 @@ class ControlGains:
     """Heading P gain (1/s). Position gains are per vehicle (MPC_XY_P, MPC_Z_P) in the targets."""
 
     yaw: float = 2.0
+
+
+# Columns of ControlTargets' float table (one row per vehicle), so a row is rewritten in one go.
+_POS, _VEL, _ACC = slice(0, 3), slice(3, 6), slice(6, 9)
+_YAW, _YAW_RATE, _MAX_XY, _MAX_UP, _MAX_DOWN, _MAX_YAW_RATE, _GAIN_XY, _GAIN_Z = range(9, 17)
+ROW_WIDTH = 17
+_GAINS = [_GAIN_XY, _GAIN_XY, _GAIN_Z]
+_BIG = float(np.finfo(float).max)
+
+
+def num(x: float) -> float:
+    """``np.nan_to_num`` of one float: NaN -> 0, +-inf -> +-the largest float."""
+    if math.isfinite(x):
+        return x
+    return 0.0 if x != x else math.copysign(_BIG, x)
 
 
 @dataclass
@@ -44,9 +59,15 @@ class ControlTargets:
         max_yaw_rate: (N,) rad/s.
         gain_xy, gain_z: (N,) 1/s position gains.
         powered: (N,) bool, motors running.
+
+    The float attributes are column views of one (N, 17) table, so :meth:`write_row` replaces
+    a vehicle's row in one assignment. ``fast`` (default True) tells the vehicles they may use
+    it (plain-float rows); False keeps :meth:`set_row`'s numpy path everywhere (benchmarks and
+    tests compare the two).
     """
 
     n: int
+    fast: bool = True
     position: np.ndarray = field(init=False)
     velocity: np.ndarray = field(init=False)
     accel: np.ndarray = field(init=False)
@@ -62,18 +83,31 @@ class ControlTargets:
 
     def __post_init__(self) -> None:
         n = self.n
-        self.position = np.full((n, 3), np.nan)
-        self.velocity = np.zeros((n, 3))
-        self.accel = np.full((n, 3), np.nan)
-        self.yaw = np.full(n, np.nan)
-        self.yaw_rate = np.zeros(n)
-        self.max_xy = np.full(n, 12.0)
-        self.max_up = np.full(n, 3.0)
-        self.max_down = np.full(n, 1.5)
-        self.max_yaw_rate = np.full(n, math.radians(45.0))
-        self.gain_xy = np.full(n, 0.95)
-        self.gain_z = np.full(n, 1.0)
+        t = self._table = np.empty((n, ROW_WIDTH))
+        t[:, _POS] = np.nan
+        t[:, _VEL] = 0.0
+        t[:, _ACC] = np.nan
+        t[:, _YAW] = np.nan
+        t[:, _YAW_RATE] = 0.0
+        t[:, _MAX_XY] = 12.0
+        t[:, _MAX_UP] = 3.0
+        t[:, _MAX_DOWN] = 1.5
+        t[:, _MAX_YAW_RATE] = math.radians(45.0)
+        t[:, _GAIN_XY] = 0.95
+        t[:, _GAIN_Z] = 1.0
+        self.position, self.velocity, self.accel = t[:, _POS], t[:, _VEL], t[:, _ACC]
+        self.yaw, self.yaw_rate = t[:, _YAW], t[:, _YAW_RATE]
+        self.max_xy, self.max_up, self.max_down = t[:, _MAX_XY], t[:, _MAX_UP], t[:, _MAX_DOWN]
+        self.max_yaw_rate = t[:, _MAX_YAW_RATE]
+        self.gain_xy, self.gain_z = t[:, _GAIN_XY], t[:, _GAIN_Z]
         self.powered = np.zeros(n, dtype=bool)
+
+    def write_row(self, i: int, row: tuple[float, ...], powered: bool) -> None:
+        """Replace vehicle ``i``'s set points with ``row``: position (3), velocity (3, finite),
+        accel (3), yaw, yaw rate (finite), max_xy, max_up, max_down, max_yaw_rate, gain_xy,
+        gain_z, as :meth:`set_row` stores them."""
+        self._table[i] = row
+        self.powered[i] = powered
 
     def set_row(
         self,
@@ -126,17 +160,18 @@ def control(
     if acc_set.any():
         targets.velocity[acc_set] += targets.accel[acc_set] * dt
     pos_set = np.isfinite(targets.position)
-    gain = np.stack([targets.gain_xy, targets.gain_xy, targets.gain_z], axis=1)
+    gain = targets._table[:, _GAINS]  # gain_xy, gain_xy, gain_z (a copy, as np.stack made)
     error = np.where(pos_set, targets.position - state.position, 0.0)
     vel = targets.velocity + gain * error
     # Limit horizontal speed by norm, vertical by direction.
     xy = vel[:, :2]
-    speed = np.linalg.norm(xy, axis=1)
+    speed = np.sqrt(np.add.reduce(xy * xy, axis=1))  # np.linalg.norm(xy, axis=1)'s own ops
     scale = np.where(speed > targets.max_xy, targets.max_xy / np.maximum(speed, 1e-9), 1.0)
     vel[:, :2] = xy * scale[:, None]
     vel[:, 2] = np.clip(vel[:, 2], -targets.max_down, targets.max_up)
     yaw_set = np.isfinite(targets.yaw)
-    yaw_err = np.where(yaw_set, wrap_pi(np.nan_to_num(targets.yaw) - state.yaw), 0.0)
+    # (where the heading is not finite the error is discarded: no nan_to_num needed)
+    yaw_err = np.where(yaw_set, wrap_pi(np.where(yaw_set, targets.yaw, 0.0) - state.yaw), 0.0)
     yaw_rate = np.where(yaw_set, g.yaw * yaw_err, targets.yaw_rate)
     yaw_rate = np.clip(yaw_rate, -targets.max_yaw_rate, targets.max_yaw_rate)
     return PlantCommand(velocity=vel, yaw_rate=yaw_rate, powered=targets.powered.copy())

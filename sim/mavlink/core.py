@@ -15,9 +15,12 @@ each vehicle reports from its own EKF origin (``ekf_origins``, default its start
 plus ``origin_noise_m`` of seeded Gaussian noise per axis), as real firmware does.
 
 ``fast`` (default True): the vehicles' truth is computed for all of them once per plant state,
-and ``advance(now, packed=True)`` builds the frequent streams for all due vehicles at once
-(:mod:`.fasttelemetry`); the values are the same as ``fast=False`` computes one by one
-(tests/sim/test_sim_fastpath_core.py flies both in lockstep and compares every frame).
+the PX4 vehicles' periodic logic skips the ticks where nothing can happen
+(:meth:`Px4Vehicle.update_row`), control rows are written as plain floats, and
+``advance(now, packed=True)`` builds the frequent streams for all due vehicles at once
+(:mod:`.fasttelemetry`) and packs HEARTBEAT and EXTENDED_SYS_STATE once per distinct content;
+the values are the same as ``fast=False`` computes one by one (tests/sim/test_sim_fastpath_core.py
+and test_sim_fastpath_logic.py fly both in lockstep and compare every frame and state).
 """
 
 from __future__ import annotations
@@ -38,10 +41,19 @@ from .apvehicle import AP_DEFAULT_RATES_HZ, ArduCopterVehicle
 from .commands import handle_message
 from .control import ControlGains, ControlTargets, control
 from .coordinates import GeoOrigin
-from .fasttelemetry import FAST_STREAMS, GEO_STREAMS, GeoCache, TickTelemetry
+from .fastframe import payload_of
+from .fasttelemetry import FAST_STREAMS, GEO_STREAMS, GeoCache, PackedMessage, TickTelemetry
 from .params import ParamTable
 from .physics import BatteryParams, Plant, PlantState, battery_voltage
-from .telemetry import DEFAULT_RATES_HZ, STREAM_IDS, Snapshot, build, snapshot
+from .telemetry import (
+    DEFAULT_RATES_HZ,
+    EXTENDED_SYS_STATE,
+    HEARTBEAT,
+    STREAM_IDS,
+    Snapshot,
+    build,
+    snapshot,
+)
 from .vehicle import Px4Vehicle, Truth
 
 __all__ = ["AUTOPILOTS", "CoreCounters", "SwarmCore"]
@@ -50,6 +62,7 @@ AUTOPILOTS = ("px4", "ardupilot")
 Vehicle = Px4Vehicle | ArduCopterVehicle
 
 _STREAM_INDEX = {msg_id: k for k, msg_id in enumerate(STREAM_IDS)}
+_FAST_COLUMNS = tuple(k for k, msg_id in enumerate(STREAM_IDS) if msg_id in FAST_STREAMS)
 MIN_INTERVAL_S = 0.001
 MAX_INTERVAL_S = 2000.0  # MESSAGE_INTERVAL.interval_us is an int32
 CATCH_UP_S = 0.1  # a stream this far behind skips what it missed instead of catching up
@@ -79,8 +92,9 @@ class _TruthRows:
         self.yaw: list[float] = state.yaw.tolist()
         self.on_ground: list[bool] = np.asarray(
             plant.touching(state.position[:, 2], state.velocity[:, 2])).tolist()
-        self.position: list[np.ndarray] = list(state.position.copy())
-        self.velocity: list[np.ndarray] = list(state.velocity.copy())
+        # Private copies; a vehicle's rows are views of them, made when its truth is asked for.
+        self.position: np.ndarray = state.position.copy()
+        self.velocity: np.ndarray = state.velocity.copy()
         self._truths: list[Truth | None] = [None] * len(self.yaw)
 
     def truth(self, i: int) -> Truth:
@@ -145,6 +159,7 @@ class SwarmCore:
         self.fast = fast
         self._rows: _TruthRows | None = None
         self._geo = GeoCache()
+        self._payloads: dict[tuple[Any, ...], bytes] = {}  # HEARTBEAT, EXTENDED_SYS_STATE
         self.system_ids = ids
         self.origin = origin or GeoOrigin()
         self.boot_s = start_s
@@ -153,7 +168,7 @@ class SwarmCore:
         self.state: PlantState = self.plant.initial(pos, yaw=yaw, charge=np.asarray(charge))
         self.autopilot = autopilot
         self.ekf_origins = self._ekf_origins(ekf_origins, origin_noise_m, origin_seed)
-        self.targets = ControlTargets(n)
+        self.targets = ControlTargets(n, fast=fast)
         self.gains = ControlGains()
         self.counters = CoreCounters()
         self._t_phys = start_s
@@ -280,7 +295,13 @@ class SwarmCore:
         self.counters.physics_steps += steps
         out: list[tuple[int, mavlink.MAVLink_message]] = []
         if now >= self._next_logic:
-            if self.fast:
+            if self.fast and self.autopilot == "px4":
+                rows = self._truth_rows()
+                for i, vehicle in enumerate(self.vehicles):
+                    said = vehicle.update_row(now, rows, i)  # type: ignore[union-attr]
+                    if said:
+                        out.extend((i, m) for m in said)
+            elif self.fast:
                 truth = self._truth_rows().truth
                 for i, vehicle in enumerate(self.vehicles):
                     said = vehicle.update(now, truth(i))
@@ -297,7 +318,7 @@ class SwarmCore:
             snap = self._snapshot(now)
             rows, cols = np.nonzero(due)
             if packed:
-                out.extend(self._packed_telemetry(snap, rows.tolist(), cols.tolist(), now))
+                out.extend(self._packed_telemetry(snap, due, rows.tolist(), cols.tolist(), now))
             else:
                 for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
                     msg = build(STREAM_IDS[k], self.vehicles[i], snap, i, now)
@@ -313,30 +334,58 @@ class SwarmCore:
         return out
 
     def _packed_telemetry(
-        self, snap: Snapshot, rows: list[int], cols: list[int], now: float
+        self, snap: Snapshot, due: np.ndarray, rows: list[int], cols: list[int], now: float
     ) -> list[tuple[int, Any]]:
         """The due (row, stream) pairs' messages in the same order as ``build`` one by one
         gives them; the fast streams built per stream for all their due rows at once."""
         tick = TickTelemetry(snap, self.vehicles, now)
-        groups: dict[int, list[int]] = {}
-        for i, k in zip(rows, cols, strict=True):
-            if STREAM_IDS[k] in FAST_STREAMS:
-                groups.setdefault(k, []).append(i)
-        built = {k: iter(tick.messages(STREAM_IDS[k], rs)) for k, rs in groups.items()}
+        built = {}
+        for k in _FAST_COLUMNS:
+            # a column's due rows, ascending: the order its pairs come in (row-major nonzero)
+            due_rows = np.flatnonzero(due[:, k]).tolist()
+            if due_rows:
+                built[k] = iter(tick.messages(STREAM_IDS[k], due_rows))
         out: list[tuple[int, Any]] = []
+        append = out.append
+        vehicles = self.vehicles
         for i, k in zip(rows, cols, strict=True):
             it = built.get(k)
-            msg_id = STREAM_IDS[k]
             if it is not None:
                 msg = next(it)
-            elif msg_id in GEO_STREAMS:
-                v = self.vehicles[i]
+                if msg is not None:
+                    append((i, msg))
+                continue
+            msg_id = STREAM_IDS[k]
+            v = vehicles[i]
+            if msg_id in GEO_STREAMS:
                 msg = self._geo.message(msg_id, v, snap.time_usec) if v.origin_set(now) else None
+            elif msg_id == HEARTBEAT and type(v) is Px4Vehicle:
+                msg = self._heartbeat(v, now)
+            elif msg_id == EXTENDED_SYS_STATE:
+                msg = self._extended_sys_state(v.landed_state(bool(snap.on_ground[i])))
             else:
-                msg = build(msg_id, self.vehicles[i], snap, i, now)
+                msg = build(msg_id, v, snap, i, now)
             if msg is not None:
-                out.append((i, msg))
+                append((i, msg))
         return out
+
+    def _heartbeat(self, v: Px4Vehicle, now: float) -> PackedMessage:
+        """``v.heartbeat(now)``: its payload depends only on mode, arming and MAV_STATE, so it
+        is packed once per such triple."""
+        key = (v.nav, v.armed, v.system_status())
+        payload = self._payloads.get(key)
+        if payload is None:
+            payload = self._payloads[key] = payload_of(v.heartbeat(now))
+        return PackedMessage(mavlink.MAVLink_heartbeat_message, payload=payload)
+
+    def _extended_sys_state(self, landed: int) -> PackedMessage:
+        """EXTENDED_SYS_STATE as ``build`` makes it, packed once per landed state."""
+        key = (EXTENDED_SYS_STATE, landed)
+        payload = self._payloads.get(key)
+        if payload is None:
+            payload = self._payloads[key] = payload_of(mavlink.MAVLink_extended_sys_state_message(
+                mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
+        return PackedMessage(mavlink.MAVLink_extended_sys_state_message, payload=payload)
 
     def _snapshot(self, now: float) -> Snapshot:
         return snapshot(self.plant, self.state, self.origin, self.boot_s, now, self.ekf_origins)

@@ -62,67 +62,85 @@ def frame_v2(
     """An unsigned MAVLink 2 frame, trailing zero bytes of ``payload`` truncated (never the
     first byte), as pymavlink's ``MAVLink_message._pack`` makes it."""
     body = payload.rstrip(b"\x00") or payload[:1]
-    head = _HEADER.pack(_MAGIC_V2, len(body), 0, 0, seq, system_id, component_id,
-                        msg_id & 0xFFFF, msg_id >> 16)
-    # The checksum runs over header (without the magic byte), payload and CRC_EXTRA, fed to
-    # crc_hqx piece by piece (it continues from the value it is given).
-    c = binascii.crc_hqx(head[1:].translate(_REV8), 0xFFFF)
-    c = binascii.crc_hqx(body.translate(_REV8), c)
-    c = binascii.crc_hqx(_REV8[crc_extra : crc_extra + 1], c)
-    crc = (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
-    return head + body + bytes((crc & 0xFF, crc >> 8))
+    frame = _HEADER.pack(_MAGIC_V2, len(body), 0, 0, seq, system_id, component_id,
+                         msg_id & 0xFFFF, msg_id >> 16) + body
+    # The checksum runs over header (without the magic byte), payload and CRC_EXTRA: bit
+    # reversed and checked in one call.
+    c = binascii.crc_hqx((frame + _EXTRA_BYTE[crc_extra])[1:].translate(_REV8), 0xFFFF)
+    # MCRF4XX is crc_hqx's result bit reversed: its low byte (sent first) is the reversed
+    # high byte, and the other way round.
+    return frame + bytes((_REV8[c >> 8], _REV8[c & 0xFF]))
+
+
+_EXTRA_BYTE = [bytes((b,)) for b in range(256)]
 
 
 def decode_unsigned(data: bytes) -> list[mavlink.MAVLink_message] | None:
     """The messages of ``data`` if it is nothing but complete, unsigned MAVLink 2 frames of
     known messages with good checksums (decoded as pymavlink's ``MAVLink.decode`` does), else
-    None."""
+    None.
+
+    Per datagram, the bit reversal the checksum needs is done once for all its frames; per frame
+    only the checksum over its span of that and the decode remain."""
     if not data:
         return None
     spans = []
     i, n = 0, len(data)
+    crc_hqx = binascii.crc_hqx
+    rev8 = _REV8
+    rev: memoryview | None = None
     while i < n:
         if n - i < _HEADER_LEN + 2 or data[i] != _MAGIC_V2 or data[i + 2] != 0:
             return None
         end = i + _HEADER_LEN + data[i + 1] + 2
         if end > n:
             return None
-        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        cls = _MAP.get(msg_id)
+        cls = _MAP.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
         if cls is None:
             return None
+        if rev is None:
+            rev = memoryview(data.translate(rev8))
+        c = crc_hqx(_REV_BYTE[cls.crc_extra], crc_hqx(rev[i + 1 : end - 2], 0xFFFF))
         crc = data[end - 2] | (data[end - 1] << 8)
-        if x25crc(data[i + 1 : end - 2] + bytes((cls.crc_extra,))) != crc:
+        if ((rev8[c & 0xFF] << 8) | rev8[c >> 8]) != crc:
             return None
         spans.append((i, end, cls, crc))
         i = end
     out = []
     for start, end, cls, crc in spans:
-        msg = _decode(bytearray(data[start:end]), cls, crc)
+        msg = _decode(data, start, end, cls, crc)
         if msg is None:
             return None
         out.append(msg)
     return out
 
 
-def _decode(msgbuf: bytearray, cls: Any, crc: int) -> mavlink.MAVLink_message | None:
-    """pymavlink's ``MAVLink.decode`` for one checked, unsigned MAVLink 2 frame."""
-    _, mlen, incompat, compat, seq, src_system, src_component, lo, hi = _HEADER.unpack_from(msgbuf)
-    unpacker = cls.unpacker
-    size = unpacker.size
-    mbuf = msgbuf[_HEADER_LEN:-2]
-    if len(mbuf) < size:
-        mbuf.extend(bytes(size - len(mbuf)))
-    try:
-        t = unpacker.unpack(mbuf[:size])
-    except struct.error:
-        return None
-    orders, lengths = cls.orders, cls.lengths
-    if sum(lengths) == len(lengths):
-        fields: list[Any] = [t[k] for k in orders]
-    else:
+_REV_BYTE = [bytes((_REV8[b],)) for b in range(256)]
+
+
+class _Plan:
+    """How to turn one message class's unpacked payload into its constructor's arguments (what
+    pymavlink's ``decode`` works out per frame, worked out once per class)."""
+
+    __slots__ = ("arrays", "lengths", "orders", "size", "strings", "unpacker")
+
+    def __init__(self, cls: Any) -> None:
+        self.unpacker = cls.unpacker
+        self.size = cls.unpacker.size
+        self.lengths = cls.lengths
+        self.orders = cls.orders
+        # Arrays (other than strings) make the general loop of pymavlink's decode necessary.
+        self.arrays = sum(cls.lengths) != len(cls.lengths)
+        zero = self.unpacker.unpack(bytes(self.size))
+        fields = self._fields(zero)
+        self.strings = [k for k, f in enumerate(fields) if isinstance(f, bytes)]
+
+    def _fields(self, t: tuple[Any, ...]) -> list[Any]:
+        if not self.arrays:
+            return [t[k] for k in self.orders]
+        lengths = self.lengths
         fields = []
-        for order in orders:
+        for order in self.orders:
             length = lengths[order]
             tip = sum(lengths[:order])
             field = t[tip]
@@ -130,13 +148,42 @@ def _decode(msgbuf: bytearray, cls: Any, crc: int) -> mavlink.MAVLink_message | 
                 fields.append(field)
             else:
                 fields.append(list(t[tip : tip + length]))
-    for k, elem in enumerate(fields):
-        if isinstance(elem, bytes):
-            fields[k] = elem.rstrip(b"\x00")
+        return fields
+
+    def arguments(self, t: tuple[Any, ...]) -> list[Any]:
+        fields = self._fields(t)
+        for k in self.strings:
+            fields[k] = fields[k].rstrip(b"\x00")
+        return fields
+
+
+_PLANS: dict[Any, _Plan] = {}
+
+
+def _decode(
+    data: bytes, start: int, end: int, cls: Any, crc: int
+) -> mavlink.MAVLink_message | None:
+    """pymavlink's ``MAVLink.decode`` for the checked, unsigned MAVLink 2 frame
+    ``data[start:end]``."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = _PLANS[cls] = _Plan(cls)
+    _, mlen, incompat, compat, seq, src_system, src_component, lo, hi = _HEADER.unpack_from(
+        data, start)
+    size = plan.size
+    body = start + _HEADER_LEN
     try:
-        m = cls(*fields)
+        if end - 2 - body >= size:
+            t = plan.unpacker.unpack_from(data, body)
+        else:  # zero truncated: pad as pymavlink does
+            t = plan.unpacker.unpack(data[body : end - 2] + bytes(size - (end - 2 - body)))
+    except struct.error:
+        return None
+    try:
+        m = cls(*plan.arguments(t))
     except Exception:  # pymavlink would make this a MAVLink_bad_data: let it
         return None
+    msgbuf = bytearray(data[start:end])
     m._signed = False
     m._msgbuf = msgbuf
     m._payload = msgbuf[6:-2]

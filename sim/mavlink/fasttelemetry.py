@@ -6,13 +6,15 @@ The values are those :func:`sim.mavlink.telemetry.build` puts in the message (th
 roundings, vectorized: ``np.rint`` rounds half to even as ``round`` does; degrees are ``x *
 (180 / pi)`` as ``math.degrees`` computes them) and the payload is packed by the message class's
 own ``struct`` in wire order, so the frame is byte-for-byte what pymavlink makes of ``build``'s
-message (tests/sim/test_sim_fastpath_telemetry.py). Packing happens when the frame is made
-(:meth:`PackedMessage.payload`), so a value that does not fit fails where pymavlink's would.
+message (tests/sim/test_sim_fastpath_core.py). A row whose values do not fit keeps them
+unpacked and fails when its frame is made (:meth:`PackedMessage.payload`), where pymavlink's
+would.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from typing import Any
 
@@ -46,19 +48,17 @@ class PackedMessage:
     quacks enough like a pymavlink message for the sender (``get_type``, ``get_msgId``,
     ``crc_extra``)."""
 
-    __slots__ = ("_cls", "_payload", "values")
+    __slots__ = ("_cls", "_payload", "crc_extra", "msg_id", "values")
 
     def __init__(self, cls: Any, values: tuple[Any, ...] = (), payload: bytes | None = None):
         self._cls = cls
         self.values = values
         self._payload = payload
-
-    @property
-    def crc_extra(self) -> int:
-        return int(self._cls.crc_extra)
+        self.msg_id: int = cls.id
+        self.crc_extra: int = cls.crc_extra
 
     def get_msgId(self) -> int:
-        return int(self._cls.id)
+        return self.msg_id
 
     def get_type(self) -> str:
         return str(self._cls.msgname)
@@ -70,32 +70,19 @@ class PackedMessage:
         return bytes(self._cls.unpacker.pack(*self.values))
 
 
-def _wire_dtype(cls: Any) -> np.dtype:
-    """A numpy record laid out like ``cls``'s payload (scalar fields only)."""
-    codes = cls.unpacker.format.lstrip("<")
-    return np.dtype([(f"f{k}", "<" + c) for k, c in enumerate(codes)])
-
-
-def _packed_rows(cls: Any, columns: list[np.ndarray]) -> list[PackedMessage]:
-    """One message per row from wire-ordered columns, payloads made by numpy in one pass.
-
-    A row with a float that is finite but too large for float32 is left to ``struct`` (which
-    refuses it, as pymavlink's pack would), so the sender drops it the same way."""
-    dtype = _wire_dtype(cls)
-    n = len(columns[0])
-    rec = np.empty(n, dtype=dtype)
-    overflow = np.zeros(n, dtype=bool)
-    for k, col in enumerate(columns):
-        name = f"f{k}"
-        rec[name] = col
-        if dtype[name].kind == "f":
-            with np.errstate(over="ignore", invalid="ignore"):
-                overflow |= np.isinf(rec[name]) & np.isfinite(col)
-    blob = rec.tobytes()
-    size = dtype.itemsize
-    out = [PackedMessage(cls, payload=blob[j * size:(j + 1) * size]) for j in range(n)]
-    for j in np.flatnonzero(overflow).tolist():
-        out[j] = PackedMessage(cls, tuple(np.asarray(c[j]).item() for c in columns))
+def _struct_rows(cls: Any, head: int, table: np.ndarray) -> list[PackedMessage]:
+    """One message per row: ``head`` then the row of ``table`` (wire order), each payload packed
+    by the class's own ``struct`` (for the few dozen rows of a tick cheaper than a numpy
+    record array). A row ``struct`` refuses (a finite float too large
+    for float32) keeps its values, so packing fails again where the sender packs it and drops
+    it, as pymavlink's pack would."""
+    pack = cls.unpacker.pack
+    out = []
+    for row in table.tolist():
+        try:
+            out.append(PackedMessage(cls, payload=pack(head, *row)))
+        except (OverflowError, struct.error):
+            out.append(PackedMessage(cls, (head, *row)))
     return out
 
 
@@ -127,25 +114,25 @@ class TickTelemetry:
         """Message ``msg_id`` for each of ``rows`` (None where ``build`` would send none)."""
         snap = self.snap
         idx = np.asarray(rows, dtype=np.intp)
-        tb = np.full(len(rows), snap.time_boot_ms, dtype=np.int64)
+        tb = snap.time_boot_ms
         if msg_id == ATTITUDE:
-            att, rates = snap.attitude[idx], snap.rates[idx]
-            return _packed_rows(mavlink.MAVLink_attitude_message,  # type: ignore[return-value]
-                                [tb, *att.T, *rates.T])
-        valid = [self.vehicles[i].position_valid(self.now) for i in rows]
+            return _struct_rows(  # type: ignore[return-value]
+                mavlink.MAVLink_attitude_message, tb,
+                np.concatenate([snap.attitude[idx], snap.rates[idx]], axis=1))
+        now = self.now
+        vehicles = self.vehicles
+        valid = [vehicles[i].position_valid(now) for i in rows]
         if msg_id == LOCAL_POSITION_NED:
-            pos, vel = snap.pos_ned[idx], snap.vel_ned[idx]
-            packed = _packed_rows(mavlink.MAVLink_local_position_ned_message,
-                                  [tb, *pos.T, *vel.T])
+            packed = _struct_rows(mavlink.MAVLink_local_position_ned_message, tb,
+                                  np.concatenate([snap.pos_ned[idx], snap.vel_ned[idx]], axis=1))
         elif msg_id == GLOBAL_POSITION_INT:
             packed = self._global_position(rows, idx, tb)
         else:
             raise ValueError(f"message {msg_id} has no fast path")
         return [p if ok else None for p, ok in zip(packed, valid, strict=True)]
 
-    def _global_position(
-        self, rows: Sequence[int], idx: np.ndarray, tb: np.ndarray
-    ) -> list[PackedMessage]:
+    def _global_position(self, rows: Sequence[int], idx: np.ndarray, tb: int
+                         ) -> list[PackedMessage]:
         snap = self.snap
         home_mm = np.array([(self.vehicles[i].origin.alt_m + self.vehicles[i].home[2]) * 1000.0
                             for i in rows], dtype=float)
@@ -153,10 +140,11 @@ class TickTelemetry:
         with np.errstate(over="ignore", invalid="ignore"):
             vel = snap.vel_ned[idx] * 100.0
             rel = alt_mm - home_mm
-        columns = [tb, _clamp(snap.lat_e7[idx], *_I32), _clamp(snap.lon_e7[idx], *_I32),
-                   _clamp(alt_mm, *_I32), _clamp(rel, *_I32),
-                   *(_clamp(vel[:, k], *_I16) for k in range(3)), _cdeg(snap.attitude[idx, 2])]
-        return _packed_rows(mavlink.MAVLink_global_position_int_message, columns)
+        # Clamped element for element as telemetry.build does field by field.
+        table = np.concatenate([
+            _clamp(np.stack([snap.lat_e7[idx], snap.lon_e7[idx], alt_mm, rel], axis=1), *_I32),
+            _clamp(vel, *_I16), _cdeg(snap.attitude[idx, 2])[:, None]], axis=1)
+        return _struct_rows(mavlink.MAVLink_global_position_int_message, tb, table)
 
 
 class GeoCache:

@@ -21,6 +21,7 @@ __all__ = ["BatteryParams", "Plant", "PlantCommand", "PlantState", "battery_volt
 FALL_SPEED_M_S = 5.0  # velocity "set point" of an unpowered vehicle: it drops to the floor
 ON_GROUND_TOL_M = 0.02  # within this of the floor a slow vehicle counts as touching it
 ON_GROUND_MAX_VZ = 0.2  # m/s
+_GRAVITY_UP = np.array([0.0, 0.0, GRAVITY])  # read only
 
 
 @dataclass(frozen=True)
@@ -166,7 +167,8 @@ class Plant:
 
     def _current(self, model: VehicleState3, powered: np.ndarray) -> np.ndarray:
         b = self.battery
-        thrust = np.linalg.norm(model.accel + np.array([0.0, 0.0, GRAVITY]), axis=1) / GRAVITY
+        f = model.accel + _GRAVITY_UP
+        thrust = np.sqrt(np.add.reduce(f * f, axis=1)) / GRAVITY  # np.linalg.norm's own ops
         airborne = model.position[:, 2] > self.floor_z + ON_GROUND_TOL_M
         flying = b.hover_a * np.power(np.maximum(thrust, 0.0), 1.5)
         motors = np.where(airborne, flying, b.idle_a)

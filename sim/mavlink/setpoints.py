@@ -108,30 +108,66 @@ def _local_ned(
     ekf_origin: np.ndarray | None,
 ) -> Setpoint:
     """MAV_FRAME_LOCAL_NED (the common case) in plain float arithmetic: element for element the
-    numpy path's operations (NED -> ENU swaps x/y and negates z, then the origin is added)."""
-    px, py, pz = _masked3(msg.x, msg.y, msg.z, mask, _POS_BITS)
-    vx, vy, vz = _masked3(msg.vx, msg.vy, msg.vz, mask, _VEL_BITS)
+    numpy path's operations (NED -> ENU swaps x/y and negates z, then the origin is added).
+
+    The set point also carries its world-frame position, velocity and acceleration as nine
+    plain floats (``_world``), which the vehicle writes to its control row without numpy."""
+    isfinite = math.isfinite
+    nan = math.nan
+    # _masked3 inlined: a masked or non-finite component is NaN.
+    # (A sum is finite only if every term is; one that overflows takes the exact path.)
+    px, py, pz = float(msg.x), float(msg.y), float(msg.z)
+    if mask & 7 or not isfinite(px + py + pz):
+        px = nan if mask & 1 or not isfinite(px) else px
+        py = nan if mask & 2 or not isfinite(py) else py
+        pz = nan if mask & 4 or not isfinite(pz) else pz
+    vx, vy, vz = float(msg.vx), float(msg.vy), float(msg.vz)
+    if mask & 56 or not isfinite(vx + vy + vz):
+        vx = nan if mask & 8 or not isfinite(vx) else vx
+        vy = nan if mask & 16 or not isfinite(vy) else vy
+        vz = nan if mask & 32 or not isfinite(vz) else vz
     acc_mask = mask | _ALL_ACC if mask & _FORCE_BIT else mask
-    ax, ay, az = _masked3(msg.afx, msg.afy, msg.afz, acc_mask, _ACC_BITS)
+    if acc_mask & _ALL_ACC == _ALL_ACC:
+        ax = ay = az = nan
+    else:
+        ax, ay, az = _masked3(msg.afx, msg.afy, msg.afz, acc_mask, _ACC_BITS)
     if ekf_origin is None:
         b0 = b1 = b2 = 0.0
     else:
         b0, b1, b2 = np.asarray(ekf_origin, dtype=float).tolist()
-    yaw = math.nan
-    if not mask & _YAW_BIT and math.isfinite(msg.yaw):
+    yaw = nan
+    if not mask & _YAW_BIT and isfinite(msg.yaw):
         yaw = _yaw_from_heading(float(msg.yaw))
-    yaw_rate = math.nan
-    if not mask & _YAW_RATE_BIT and math.isfinite(msg.yaw_rate):
+    yaw_rate = nan
+    if not mask & _YAW_RATE_BIT and isfinite(msg.yaw_rate):
         yaw_rate = -float(msg.yaw_rate)
-    sp = Setpoint(position=np.array([py + b0, px + b1, -pz + b2]),
-                  velocity=np.array([vy, vx, -vz]), accel=np.array([ay, ax, -az]),
-                  yaw=yaw, yaw_rate=yaw_rate, received_s=now)
-    isfinite = math.isfinite
+    world = (py + b0, px + b1, -pz + b2, vy, vx, -vz, ay, ax, -az)
     has_accel = isfinite(ax) or isfinite(ay) or isfinite(az)
-    moves = has_accel or any(isfinite(v) for v in (px, py, pz, vx, vy, vz))
-    object.__setattr__(sp, "_has_accel", has_accel)  # frozen: set once, here
-    object.__setattr__(sp, "_moves", moves)
+    moves = (has_accel or isfinite(px) or isfinite(py) or isfinite(pz) or isfinite(vx)
+             or isfinite(vy) or isfinite(vz))
+    # Setpoint's own __init__ sets each field through object.__setattr__ (it is frozen);
+    # filling the __dict__ in one go makes the same object, its arrays made when first read.
+    sp = _new_setpoint(_FloatSetpoint)
+    sp.__dict__.update(yaw=yaw, yaw_rate=yaw_rate, received_s=now, _has_accel=has_accel,
+                       _moves=moves, _world=world)
     return sp
+
+
+_new_setpoint = object.__new__
+_ARRAYS = {"position": slice(0, 3), "velocity": slice(3, 6), "accel": slice(6, 9)}
+
+
+class _FloatSetpoint(Setpoint):
+    """A :class:`Setpoint` kept as the nine floats of its world position, velocity and
+    acceleration (``_world``); its (3,) arrays are made from them when first read (the vehicle's
+    control row is written from the floats, so most set points never need them)."""
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        part = _ARRAYS.get(name)
+        if part is None or "_world" not in self.__dict__:
+            raise AttributeError(name)
+        value = self.__dict__[name] = np.array(self.__dict__["_world"][part])
+        return value
 
 
 _HALF_PI = math.pi / 2

@@ -52,7 +52,7 @@ __all__ = ["Endpoint", "SimSwarm", "SwarmCounters", "port_plan"]
 log = logging.getLogger(__name__)
 MAX_DATAGRAM = 1400
 MAX_BURST = 512  # datagrams read per wake-up at most; the rest wait for the next loop turn
-RECV_SIZE = 65536
+RECV_SIZE = 65536  # bytes: the largest UDP datagram fits
 
 
 @dataclass(frozen=True)
@@ -135,6 +135,7 @@ class _Socket(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self.sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._buf: memoryview | None = None  # the receive buffer (RECV_SIZE bytes), once needed
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
@@ -150,11 +151,17 @@ class _Socket(asyncio.DatagramProtocol):
         sock = self.sock
         if sock is None:
             return
-        recv = sock.recvfrom
+        # Into one buffer kept for the socket: recvfrom(RECV_SIZE) would allocate 64 KiB per
+        # datagram (and shrink it); a datagram is copied out at its own size instead.
+        buf = self._buf
+        if buf is None:
+            buf = self._buf = memoryview(bytearray(RECV_SIZE))
+        recv = sock.recvfrom_into
         handle = self.datagram_received
         for _ in range(MAX_BURST):
             try:
-                data, addr = recv(RECV_SIZE)
+                size, addr = recv(buf)
+                data = bytes(buf[:size])
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
@@ -409,15 +416,18 @@ class SimSwarm(SwarmControls):
         now = self.clock.now()
         replies: list[tuple[int, mavlink.MAVLink_message]] = []
         accepted = False
-        for msg in messages:
-            for i in self._route(sock, live, msg):
-                if not self.signing[i].accept(msg):
+        signing, receive, route = self.signing, self.core.receive, self._route
+        for msg in messages:  # per frame only what each frame needs (a datagram has dozens)
+            for i in route(sock, live, msg):
+                if not signing[i].accept(msg):
                     continue
                 accepted = True
                 if msg.get_msgId() == SETUP_SIGNING:
                     self._setup_signing(i, msg)
                     continue
-                replies.extend((i, r) for r in self.core.receive(i, msg, now))
+                said = receive(i, msg, now)
+                if said:
+                    replies.extend((i, r) for r in said)
         if accepted:  # like PX4, reply to where the ground station last spoke from
             sock.remote = (addr[0], addr[1])
         self._send(replies)
@@ -446,6 +456,9 @@ class SimSwarm(SwarmControls):
     def _send(self, messages: list[tuple[int, mavlink.MAVLink_message]]) -> None:
         if not messages:
             return
+        if self.fast and len(self._sockets) == 1 and not self._silent.any():
+            self._send_one_socket(self._sockets[0], messages)
+            return
         batches: dict[int, tuple[_Socket, list[bytes]]] = {}
         for i, msg in messages:
             if self._silent[i]:
@@ -462,6 +475,23 @@ class SimSwarm(SwarmControls):
             sock = self._socket_of[i]
             batches.setdefault(id(sock), (sock, []))[1].append(frame)
         for sock, frames in batches.values():
+            self._flush(sock, frames)
+
+    def _send_one_socket(
+        self, sock: _Socket, messages: list[tuple[int, mavlink.MAVLink_message]]
+    ) -> None:
+        """``_send`` for a swarm on one shared socket with no vehicle silenced: the same frames
+        in the same order, without sorting them by socket."""
+        encoders = self._encoders
+        frames = []
+        for i, msg in messages:
+            try:
+                frames.append(encoders[i].encode(msg))
+            except (struct.error, ValueError, OverflowError, TypeError):
+                self.counters.encode_errors += 1
+                if worth_logging(self.counters.encode_errors):
+                    log.warning("cannot encode %s for vehicle %d", msg.get_type(), i)
+        if frames:
             self._flush(sock, frames)
 
     def _flush(self, sock: _Socket, frames: list[bytes]) -> None:

@@ -30,7 +30,7 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .control import ControlTargets
+from .control import ControlTargets, num
 from .coordinates import GeoOrigin
 from .mission_protocol import MissionStore
 from .params import ParamTable
@@ -38,7 +38,7 @@ from .px4 import NavState, base_mode_for, custom_mode_for
 from .replies import Out, Result, statustext
 from .setpoints import Setpoint
 
-__all__ = ["Failsafe", "Px4Vehicle", "StreamControl", "Truth"]
+__all__ = ["Failsafe", "Px4Vehicle", "StreamControl", "Truth", "TruthRows"]
 
 M = mavlink
 TAKEOFF_ACCEPT_M = 0.1
@@ -84,6 +84,17 @@ _AUTO_RTL = NavState.AUTO_RTL
 _TERMINATION = NavState.TERMINATION
 _FS_NONE = Failsafe.NONE
 _FS_HOLD = Failsafe.HOLD
+# A control row with no position, velocity, acceleration or heading (set_row's defaults).
+_NO_TARGET = (math.nan,) * 3 + (0.0,) * 3 + (math.nan,) * 4 + (0.0,)
+
+
+class TruthRows(Protocol):
+    """Every vehicle's truth for one plant state (:class:`sim.mavlink.core._TruthRows`)."""
+
+    remaining: list[float]
+    on_ground: list[bool]
+
+    def truth(self, i: int) -> Truth: ...
 
 
 @dataclass
@@ -161,7 +172,10 @@ class Px4Vehicle:
         self._battery_level = 0
         self._dirty = True
         # (params, its version, the speed limits and gains read from it): apply_targets' cache
-        self._limits: tuple[ParamTable, int, dict[str, float]] | None = None
+        self._limits: tuple[ParamTable, int, dict[str, float], tuple[float, ...]] | None = None
+        # (params, its version, BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR, COM_OF_LOSS_T):
+        # what update_row compares against on every tick
+        self._thresholds: tuple[ParamTable, int, float, float, float, float] | None = None
 
     # ----------------------------------------------------------------- state others read
 
@@ -270,6 +284,38 @@ class Px4Vehicle:
             self._navigate(truth)
         self.apply_targets(truth)
         return out
+
+    def update_row(self, now: float, rows: TruthRows, i: int) -> Out:
+        """``update(now, rows.truth(i))``, the same in every effect, but without building the
+        truth or walking the logic on a tick where nothing can happen: the battery level is
+        unchanged, the targets are up to date and, if armed, the vehicle flies (off the ground,
+        with a position) in a mode with nothing to complete (not taking off, not returning)
+        and, if offboard was chosen, no failsafe and a set point within COM_OF_LOSS_T. Any
+        other tick runs :meth:`update` itself."""
+        remaining = rows.remaining[i]
+        p = self.params
+        th = self._thresholds
+        if th is None or th[0] is not p or th[1] != p.version:
+            th = self._thresholds = (p, p.version, p["BAT_LOW_THR"], p["BAT_CRIT_THR"],
+                                     p["BAT_EMERGEN_THR"], p["COM_OF_LOSS_T"])
+        level = ((remaining < th[2]) + (remaining < th[3]) + (remaining < th[4])
+                 + (remaining <= 0.0))
+        if level != self._battery_level or self._dirty:
+            return self.update(now, rows.truth(i))
+        if self.armed:
+            if (rows.on_ground[i] or self._position_lost or now < self._position_ready_at
+                    or self.nav is _AUTO_TAKEOFF or self.nav is _AUTO_RTL):
+                return self.update(now, rows.truth(i))
+            if self.user_nav is _OFFBOARD:
+                sp = self.setpoint
+                if (self.failsafe is not _FS_NONE or sp is None
+                        or not now - sp.received_s <= th[5]):  # offboard_signal's test
+                    return self.update(now, rows.truth(i))
+            # What _auto_disarm does in the air; _failsafes and _navigate have nothing to do.
+            self._took_off = True
+            self._landed_since = None
+        self._remaining = remaining
+        return []
 
     # ----------------------------------------------------------------- modes
 
@@ -449,21 +495,36 @@ class Px4Vehicle:
         p = self.params
         cached = self._limits
         if cached is None or cached[0] is not p or cached[1] != p.version:
-            cached = self._limits = (p, p.version, {
+            named = {
                 "max_xy": p["MPC_XY_VEL_MAX"],
                 "max_up": p["MPC_Z_VEL_MAX_UP"],
                 "max_down": p["MPC_Z_VEL_MAX_DN"],
                 "max_yaw_rate": math.radians(p["MPC_YAWRAUTO_MAX"]),
                 "gain_xy": p["MPC_XY_P"],
                 "gain_z": p["MPC_Z_P"],
-            })
-        limits = dict(cached[2])
+            }
+            cached = self._limits = (p, p.version, named, tuple(named.values()))
         row = self._targets
         i = self.index
-        if not self.armed or self.nav is _TERMINATION or self._remaining <= 0.0:
+        fast = row.fast
+        unpowered = not self.armed or self.nav is _TERMINATION or self._remaining <= 0.0
+        nav, sp = self.nav, self.setpoint
+        if fast:  # the two frequent cases below as one row of plain floats
+            if unpowered:
+                row.write_row(i, (*_NO_TARGET, *cached[3]), False)
+                return
+            world = sp.__dict__.get("_world") if sp is not None else None
+            if nav is _OFFBOARD and world is not None and not sp.has_accel:
+                # the set point's own velocity (NaN -> 0, as set_row's nan_to_num)
+                yaw = sp.yaw if math.isfinite(sp.yaw) or math.isfinite(sp.yaw_rate) else truth.yaw
+                row.write_row(i, (world[0], world[1], world[2], num(world[3]), num(world[4]),
+                                  num(world[5]), world[6], world[7], world[8], yaw,
+                                  _finite(sp.yaw_rate, 0.0), *cached[3]), True)
+                return
+        limits = dict(cached[2])
+        if unpowered:
             row.set_row(i, powered=False, **limits)
             return
-        nav, sp = self.nav, self.setpoint
         if nav is _OFFBOARD and sp is not None:
             if sp.has_accel:
                 accel_axes = np.isfinite(sp.accel) & ~np.isfinite(sp.velocity)

@@ -79,10 +79,12 @@ def test_two_shards_fly_through_a_tls_router(tmp_path: Path) -> None:
 @pytest.mark.heavy
 @pytest.mark.skipif((os.cpu_count() or 1) < 4, reason=(
     "1000 vehicles as 9 processes (4 sim, 4 link shards, the planner) and a router need more "
-    f"than this machine's {os.cpu_count()} cores: on 2 they arm, take off and fly the goal "
-    "phase with none lost, but at 7-8 Hz with the machine at ~190 %, and the safety filter "
-    "slows them to 0.05-0.1 m/s for the timing it does not cover: no completion within the "
-    "goal timeout (README, scale-out; test_five_hundred_vehicles... flies what 2 cores do)"))
+    f"than this machine's {os.cpu_count()} cores: on 2, at 10 Hz the steps keep their period "
+    "but the planner's set points leave up to 0.4 s late and the safety filter holds the swarm "
+    "at 0.05-0.2 m/s, too slow for the goal timeout; at 5 Hz the swarm reaches its goal, safe, "
+    "but a stall of the overloaded planner (steps 0.5-1.8 s apart) lets the links' watchdogs "
+    "land 500-820 of the 1000 (README, scale-out; test_five_hundred_vehicles... flies what 2 cores "
+    "do)"))
 def test_a_thousand_vehicles_in_four_shards_through_a_router(tmp_path: Path) -> None:
     ms = make_swarm()
     assert SWARM1000.read_text() == ms.swarm_mission(), "regenerate missions/swarm1000.yaml"

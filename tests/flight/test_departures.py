@@ -291,3 +291,32 @@ def test_a_px4_offboard_loss_failsafe_is_a_departure_and_nothing_before_it() -> 
     assert d.describe(modes[0]) == "landing by itself (mode LAND)"
     assert (d.vehicle_id, d.kind) == ("a", "landing")
     assert d.since_s > t_stop and t_left - d.since_s >= 1.0 - 1e-6
+
+
+def test_the_commands_of_vehicles_coming_back_share_the_command_limit() -> None:
+    # A shard heard again after a stall: 250 rejoins, each a mode command. They go through the
+    # supervisor's gate, max_concurrent_commands at a time (here 3), and every one runs.
+    import types
+
+    from gcs.flight.losses import LossMixin
+
+    async def scenario() -> tuple[int, int]:
+        stub = types.SimpleNamespace(_command_gate=asyncio.Semaphore(3), _tasks=set())
+        stub._gated = types.MethodType(LossMixin._gated, stub)
+        running = top = done = 0
+
+        async def command() -> None:
+            nonlocal running, top, done
+            running += 1
+            top = max(top, running)
+            await asyncio.sleep(0.01)
+            running -= 1
+            done += 1
+
+        for _ in range(20):
+            LossMixin._background(stub, command())  # type: ignore[arg-type]
+        while stub._tasks:
+            await asyncio.gather(*stub._tasks)
+        return top, done
+
+    assert asyncio.run(scenario()) == (3, 20)

@@ -1,4 +1,5 @@
-"""Goal arrival is judged on the vehicles that have a position (gcs/flight/tracker.py)."""
+"""Goal arrival is judged on the vehicles that have a position, and the summary names each
+lost vehicle once (gcs/flight/tracker.py)."""
 
 from __future__ import annotations
 
@@ -29,3 +30,9 @@ def test_arrival_on_the_vehicles_with_a_position() -> None:
     near = np.array([[42.0, 69.4, 1.5], [42.4, 69.6, 1.5], [np.nan, np.nan, np.nan]])
     assert t.check_arrival(near)
     assert t.goals_reached == 1 and t.last_arrival == "1/1"
+
+
+def test_a_vehicle_lost_twice_is_one_vehicle_in_the_summary() -> None:
+    t = _tracker()
+    t.vehicles_lost.extend(["b", "a", "b", "b", "c", "a"])  # lost, rejoined, lost again ...
+    assert t.summary().vehicles_lost == ("b", "a", "c")  # in the order first lost

@@ -79,3 +79,30 @@ def test_plausibility_rejects_far_outside_and_impossible_jumps_then_reacquires()
         verdicts.append(rule.judge(np.array([4.0, 1.0, 1.0]), t).ok)
     assert not verdicts[0] and verdicts[-1]
     assert rule.rejected["outside"] == 2 and rule.rejected["jump"] >= 10
+
+
+def _clip_reference(e: Envelope, velocity: np.ndarray, position: np.ndarray | None) -> np.ndarray:
+    """The clip as arrays (what the float version replaced): each axis kept to what reaches
+    the room's margin within the horizon, then the speed limit."""
+    u = np.asarray(velocity, dtype=float).reshape(3).copy()
+    if not np.all(np.isfinite(u)):
+        return np.zeros(3)
+    if position is not None and np.all(np.isfinite(position)):
+        p = np.asarray(position, dtype=float)
+        u = np.minimum(u, np.maximum((np.asarray(e.hi) - e.margin_m - p) / e.horizon_s, 0.0))
+        u = np.maximum(u, np.minimum((np.asarray(e.lo) + e.margin_m - p) / e.horizon_s, 0.0))
+    speed = float(np.linalg.norm(u))
+    return u * (e.v_max / speed) if speed > e.v_max else u
+
+
+anywhere = st.floats(-1e3, 1e3) | st.sampled_from([float("nan"), float("inf"), -float("inf")])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(anywhere, anywhere, anywhere),
+       st.none() | st.tuples(anywhere, anywhere, anywhere))
+def test_the_float_clip_is_the_array_clip(u, p):
+    pos = None if p is None else np.array(p)
+    out = ROOM.clip_velocity(np.array(u), pos)
+    assert out.shape == (3,)
+    assert np.allclose(out, _clip_reference(ROOM, np.array(u), pos), rtol=1e-12, atol=1e-12)

@@ -236,3 +236,86 @@ def test_close_releases_the_port_and_stops_reading() -> None:
         ground.close()
 
     run(scenario())
+
+
+def _setpoint(ground: Ground, sysid: int, x: float) -> bytes:
+    """SET_POSITION_TARGET_LOCAL_NED (position only, local NED) for ``sysid``."""
+    return M.MAVLink_set_position_target_local_ned_message(
+        0, sysid, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, x, -x, -2.0,
+        0, 0, 0, 0, 0, 0, 0, 0).pack(ground.mav)
+
+
+def _packed(frames: list[bytes], limit: int) -> list[bytes]:
+    out: list[bytes] = []
+    for frame in frames:
+        if out and len(out[-1]) + len(frame) <= limit:
+            out[-1] += frame
+        else:
+            out.append(frame)
+    return out
+
+
+@pytest.mark.parametrize("limit", [1400, 60_000], ids=["1400B", "60kB"])
+@pytest.mark.parametrize("drain", [True, False], ids=["drain", "asyncio"])
+def test_every_frame_of_packed_setpoint_datagrams_reaches_its_vehicle(
+    drain: bool, limit: int
+) -> None:
+    """A link that batches a step's set points for one shared-port address sends many frames
+    per datagram (~1400 B, or up to a UDP datagram's 64 KiB): every frame reaches its vehicle,
+    in order, and the last one is the set point each vehicle keeps."""
+    async def scenario() -> None:
+        ground = Ground()
+        swarm = _swarm(ground, shared=True, drain=drain)
+        try:
+            await swarm.start()
+            port = swarm.endpoints()[0].local_port
+            rounds = 40 if limit > 10_000 else 3
+            frames = [_setpoint(ground, sid, 0.5 * r + 0.01 * sid)
+                      for r in range(rounds) for sid in swarm.core.system_ids]
+            datagrams = _packed(frames, limit)
+            assert len(datagrams) < len(frames) and max(map(len, datagrams)) <= limit
+            for data in datagrams:
+                ground.send(data, port)
+            want = rounds * N
+            await until(lambda: sum(v.counters.setpoints for v in swarm.core.vehicles) == want,
+                        15.0, "every set point of every datagram")
+            assert swarm.counters.datagrams_in == len(datagrams)
+            assert swarm.parse_counters() == {"messages": want, "bad_frames": 0, "resets": 0}
+            last = 0.5 * (rounds - 1)
+            for sid in swarm.core.system_ids:
+                v = swarm.vehicle(sid)
+                assert v.counters.setpoints == rounds
+                assert v.counters.setpoints_rejected == 0
+                # local NED x (north) -> world ENU y, from the vehicle's EKF origin (its start)
+                assert v.setpoint is not None
+                assert v.setpoint.position[1] == pytest.approx(
+                    v.ekf_origin[1] + last + 0.01 * sid)
+            assert swarm.counters.handler_errors == 0
+        finally:
+            await swarm.close()
+            ground.close()
+
+    run(scenario())
+
+
+def test_a_datagram_after_a_large_one_is_read_whole() -> None:
+    """The draining path reads into one kept buffer: a small datagram after a large one is
+    exactly itself (nothing of the large one left behind), and both are handled."""
+    async def scenario() -> None:
+        ground = Ground()
+        swarm = _swarm(ground, shared=True, drain=True)
+        try:
+            await swarm.start()
+            port = swarm.endpoints()[0].local_port
+            big = b"".join(_setpoint(ground, 1 + k % N, 1.0) for k in range(600))
+            assert len(big) > 30_000
+            ground.send(big, port)
+            ground.send(ground.command(2), port)
+            await until(lambda: ground.acked() == 1, 15.0, "the ACK of the small datagram")
+            assert swarm.parse_counters() == {"messages": 601, "bad_frames": 0, "resets": 0}
+            assert sum(v.counters.setpoints for v in swarm.core.vehicles) == 600
+        finally:
+            await swarm.close()
+            ground.close()
+
+    run(scenario())
