@@ -456,42 +456,33 @@ class SimSwarm(SwarmControls):
     def _send(self, messages: list[tuple[int, mavlink.MAVLink_message]]) -> None:
         if not messages:
             return
-        if self.fast and len(self._sockets) == 1 and not self._silent.any():
-            self._send_one_socket(self._sockets[0], messages)
-            return
+        # A shard (one shared socket, no vehicle silenced): the same frames in the same order,
+        # without sorting them by socket.
+        one = (self._sockets[0] if self.fast and len(self._sockets) == 1
+               and not self._silent.any() else None)
+        frames: list[bytes] = []
         batches: dict[int, tuple[_Socket, list[bytes]]] = {}
+        encoders = self._encoders
         for i, msg in messages:
-            if self._silent[i]:
+            if one is None and self._silent[i]:
                 self.counters.dropped_silenced += 1
                 continue
             try:
-                frame = self._encoders[i].encode(msg)
+                frame = encoders[i].encode(msg)
             except (struct.error, ValueError, OverflowError, TypeError):
                 # A value that does not fit its field: drop this message, keep the rest.
                 self.counters.encode_errors += 1
                 if worth_logging(self.counters.encode_errors):
                     log.warning("cannot encode %s for vehicle %d", msg.get_type(), i)
                 continue
-            sock = self._socket_of[i]
-            batches.setdefault(id(sock), (sock, []))[1].append(frame)
+            if one is not None:
+                frames.append(frame)
+            else:
+                sock = self._socket_of[i]
+                batches.setdefault(id(sock), (sock, []))[1].append(frame)
+        if one is not None and frames:
+            self._flush(one, frames)
         for sock, frames in batches.values():
-            self._flush(sock, frames)
-
-    def _send_one_socket(
-        self, sock: _Socket, messages: list[tuple[int, mavlink.MAVLink_message]]
-    ) -> None:
-        """``_send`` for a swarm on one shared socket with no vehicle silenced: the same frames
-        in the same order, without sorting them by socket."""
-        encoders = self._encoders
-        frames = []
-        for i, msg in messages:
-            try:
-                frames.append(encoders[i].encode(msg))
-            except (struct.error, ValueError, OverflowError, TypeError):
-                self.counters.encode_errors += 1
-                if worth_logging(self.counters.encode_errors):
-                    log.warning("cannot encode %s for vehicle %d", msg.get_type(), i)
-        if frames:
             self._flush(sock, frames)
 
     def _flush(self, sock: _Socket, frames: list[bytes]) -> None:

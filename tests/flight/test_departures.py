@@ -6,6 +6,7 @@ it, flown in fast time with the simulator's scripted failsafe (``SimOptions.fail
 from __future__ import annotations
 
 import asyncio
+import types
 from dataclasses import replace
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from gcs.flight.departures import (
     DepartureWatch,
     HandleStates,
 )
+from gcs.flight.losses import LossMixin
 from gcs.flight.steplog import read_log
 from gcs.flight.supervisor import FlightRules, MissionAborted, Supervisor
 from gcs.mission import Mission, load_mission
@@ -296,10 +298,6 @@ def test_a_px4_offboard_loss_failsafe_is_a_departure_and_nothing_before_it() -> 
 def test_the_commands_of_vehicles_coming_back_share_the_command_limit() -> None:
     # A shard heard again after a stall: 250 rejoins, each a mode command. They go through the
     # supervisor's gate, max_concurrent_commands at a time (here 3), and every one runs.
-    import types
-
-    from gcs.flight.losses import LossMixin
-
     async def scenario() -> tuple[int, int]:
         stub = types.SimpleNamespace(_command_gate=asyncio.Semaphore(3), _tasks=set())
         stub._gated = types.MethodType(LossMixin._gated, stub)
