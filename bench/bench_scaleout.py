@@ -8,10 +8,14 @@ router (tests/support/scaleout.py runs them). Printed: the bus path in the tree 
 JSON, or per-link batches when gcs/bus/batch.py exists), completion and safety from the summary,
 the control step period actually sustained (p50/p99 of the step log's time differences, per
 phase), the telemetry age per vehicle when the step log carries one, each process's CPU (% of
-one core over its life) and how many vehicles ``gcs watch`` saw.
+one core over its life) and how many vehicles ``gcs watch`` saw. The ``gcs sim`` processes
+run at a lower CPU priority (``--sim-nice``, default 10): they stand in for the autopilots'
+own processors, and at equal priority they take the planner's turns on a busy machine.
 
     .venv/bin/python -m bench.bench_scaleout                          # 1000 vehicles, 4 shards
     .venv/bin/python -m bench.bench_scaleout --vehicles 100 --shards 2 --control-hz 20
+    .venv/bin/python -m bench.bench_scaleout --sim-nice 0             # sims at equal priority
+    .venv/bin/python -m bench.bench_scaleout --web                    # and a gcs web beside
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from tests.support.net import free_tcp_port, free_udp_range
 from tests.support.scaleout import (
     LARGE_SWARM_PARAMS,
     ROOT,
+    SIM_NICE,
     Flight,
     fly,
     make_swarm,
@@ -66,7 +71,8 @@ def report(f: Flight, n: int, control_hz: float) -> None:
     s = f.summary
     print(f"exit {f.returncode}; completed {s.get('completed')}; safe {s.get('safe')}; "
           f"outcome {s.get('outcome')}; min separation {s.get('min_separation_m')} m; "
-          f"mission {s.get('duration_s')} s; wall {f.wall_s:.0f} s; failure {s.get('failure')}")
+          f"mission {s.get('duration_s')} s; wall {f.wall_s:.0f} s; vehicles lost "
+          f"{len(s.get('vehicles_lost') or [])}; failure {s.get('failure')}")
     print(f"control step period (target {1e3 / control_hz:.0f} ms), from the step log:")
     for phase in (None, *PHASES):
         p = step_periods(f.log, phase)
@@ -88,6 +94,8 @@ def report(f: Flight, n: int, control_hz: float) -> None:
         print(f"  {name:8s} {100 * cpu / alive:6.1f} %   ({cpu:.1f} s over {alive:.0f} s)")
     print(f"  all      {total:.0f} cpu s over {f.wall_s:.0f} s wall")
     print(f"gcs watch saw {len(f.watched_vehicles())} of {n} vehicles")
+    if "web" in f.logs:
+        print(f"gcs web showed {len(f.web_vehicles)} of {n} vehicles with a position")
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -110,6 +118,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="start the planner this long after every link serves, s (default 0)")
     p.add_argument("--timeout", type=float, default=900.0, help="whole run's limit, s")
     p.add_argument("--watch-s", type=float, default=20.0, help="gcs watch's duration, s")
+    p.add_argument("--sim-nice", type=int, default=SIM_NICE, metavar="N",
+                   help=f"run the gcs sim processes at this much lower CPU priority (default "
+                        f"{SIM_NICE}: they stand in for autopilots' own processors; 0: the same "
+                        "priority as the planner and the links)")
+    p.add_argument("--web", action="store_true",
+                   help="run a gcs web beside them (read-only, on a free loopback port)")
     p.add_argument("--keep", metavar="DIR", help="keep the logs in DIR (default: a temp folder)")
     a = p.parse_args(argv)
     # SIGTERM (a timeout, a CI runner) ends the run as Ctrl-C does: the processes are stopped.
@@ -117,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     batch = (ROOT / "gcs" / "bus" / "batch.py").exists()
     print(f"bus path: {'per-link batches (gcs/bus/batch.py)' if batch else 'per-vehicle JSON'}; "
           f"{a.vehicles} vehicles in {a.shards} shards; control {a.control_hz:g} Hz; telemetry "
-          f"{a.telemetry_hz:g} Hz; positions asked at {a.position_hz:g} Hz")
+          f"{a.telemetry_hz:g} Hz; positions asked at {a.position_hz:g} Hz; gcs sim at nice "
+          f"{a.sim_nice}")
     tmp = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_scaleout_"))
     tmp.mkdir(parents=True, exist_ok=True)
     ports = free_udp_range(a.shards)
@@ -130,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
             bus=("--connect", endpoint), telemetry_hz=a.telemetry_hz,
             position_hz=a.position_hz, timeout_s=a.timeout, watch_s=a.watch_s,
             sim_args=("--physics-hz", f"{a.physics_hz:g}", *LARGE_SWARM_PARAMS),
-            settle_s=a.settle_s)
+            settle_s=a.settle_s, sim_nice=a.sim_nice,
+            web_port=free_tcp_port() if a.web else None)
     report(f, a.vehicles, a.control_hz)
     print(f"logs: {tmp}")
     return 0 if f.returncode == 0 else 1

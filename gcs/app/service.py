@@ -38,6 +38,7 @@ from gcs.bus.mission_info import MissionInfo
 from gcs.bus.planner_side import MessageSubscriber, PlannerBus
 from gcs.bus.schema import BusEvent, EventKind, Goal
 from gcs.bus.session import EndpointInUse, SessionOptions, open_session_async
+from gcs.bus.tuning import settle_heap
 from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header
 from gcs.flight.supervisor import FlightRules, Supervisor
@@ -259,7 +260,8 @@ async def run_service(mission: Mission, options: ServiceOptions) -> MissionSumma
             sup = Supervisor(mission, bus.fleet.vehicles(), LoopClock(), log_writer=writer,
                              on_status=on_status, on_event=on_event, requests=requests,
                              rules=FlightRules(judge_final_states=True,
-                                               status_period_s=status_period(mission)))
+                                               status_period_s=status_period(mission)),
+                             on_connected=settle_heap)
             if options.on_supervisor:
                 options.on_supervisor(sup)
             try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -22,11 +23,12 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from gcs.bus.batch import decode_states
+from gcs.bus.batch_columns import TableCache, decode_state_columns
 from gcs.bus.handoff import BusCounters, Inbox, LatestSlots, LoopHandoff, RateLimitedLog
 from gcs.bus.keys import KeySpace
 from gcs.bus.schema import BusEvent, PayloadError, ShardInfo, SwarmStatus, VehicleState
 from gcs.bus.session import SessionOptions, Undeclarable, open_session_async, undeclare
+from gcs.bus.state_row import StateRow, StateView
 from gcs.mission.status import MissionStatus
 
 __all__ = ["WatchModel", "subscribe", "watch"]
@@ -56,7 +58,8 @@ class WatchModel:
         self.keys = keys
         self.monotonic = monotonic
         self.loss_timeout_s = loss_timeout_s
-        self.states: dict[str, VehicleState] = {}
+        # The newest state per vehicle: a batch's row (StateRow) or a state on its own key.
+        self.states: dict[str, StateView] = {}
         self.received_s: dict[str, float] = {}
         self.alive: dict[str, bool] = {}
         self.links: set[str] = set()
@@ -70,7 +73,7 @@ class WatchModel:
 
     # updates (loop thread)
 
-    def on_state(self, vid: str, item: tuple[VehicleState, float]) -> None:
+    def on_state(self, vid: str, item: tuple[StateView, float]) -> None:
         old = self.states.get(vid)
         new = item[0]
         # The same bridge's state heard on both paths (batch, and the vehicle's own key at a
@@ -217,7 +220,8 @@ def subscribe(
     states_in = Inbox(VehicleState, m.counters, rlog, "watch")
     status_in = Inbox(SwarmStatus, m.counters, rlog, "watch")
     events_in = Inbox(BusEvent, m.counters, rlog, "watch")
-    state_slots: LatestSlots[str, tuple[VehicleState, float]] = LatestSlots(handoff, m.on_state)
+    state_slots: LatestSlots[str, tuple[StateView, float]] = LatestSlots(handoff, m.on_state)
+    tables, tables_lock = TableCache(), threading.Lock()  # (zenoh may call from two threads)
     status_slot: LatestSlots[str, MissionStatus] = LatestSlots(handoff, m.on_status)
 
     def emit_event(ev: BusEvent) -> None:
@@ -244,16 +248,17 @@ def subscribe(
             key = str(sample.key_expr)
             m.counters.count_received()
             try:
-                batch = decode_states(sample.payload.to_bytes())
+                with tables_lock:
+                    c = decode_state_columns(sample.payload.to_bytes(), tables)
             except PayloadError as e:
                 states_in.reject(key, e.kind.value, str(e))
                 return
-            if keys.batch_link_of(key) != batch.source:
-                states_in.reject(key, "source_mismatch", f"batch names {batch.source!r}")
+            if keys.batch_link_of(key) != c.source:
+                states_in.reject(key, "source_mismatch", f"batch names {c.source!r}")
                 return
             now = m.monotonic()
-            for msg in batch.states:
-                state_slots.put(msg.vehicle_id, (msg, now))
+            # Rows, not states: most are replaced by the next batch before anyone reads them.
+            state_slots.put_many({vid: (StateRow(c, i), now) for i, vid in enumerate(c.ids)})
         except Exception as e:
             m.counters.count_drop("internal")
             rlog.warning("watch-batch", "watch: %r", e)

@@ -124,11 +124,13 @@ class Supervisor(LossMixin, LandingMixin):
         rules: FlightRules | None = None,
         requests: OperatorRequests | None = None,
         flight_states: FlightStateSource | None = None,
+        on_connected: Callable[[], None] | None = None,
     ):
         self.mission = mission
         self.handles = dict(handles)
         self.clock = clock
         self.rules = rules or FlightRules()
+        self._on_connected = on_connected
         config = planner_config or mission.planner_config()
         if config.method == "lap" and len(self.handles) >= FAST_MIN_N:
             warm_up()  # compile the large-swarm assignment now, not on the first turn
@@ -533,6 +535,8 @@ class Supervisor(LossMixin, LandingMixin):
         cancellation (the cancellation is re-raised after landing)."""
         try:
             await self.connect()
+            if self._on_connected is not None:  # set-up is done (gcs start: settle_heap)
+                self._on_connected()
             await self.arm_and_takeoff()
             await self.fly_goals()
             await self.land_all()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -27,14 +28,21 @@ from gcs.bus.keys import KeySpace
 from gcs.bus.mission_info import MissionInfo, MissionInfoUnavailable, query_mission_info
 from gcs.bus.schema import BusEvent, SwarmStatus
 from gcs.bus.session import SessionOptions, Undeclarable, open_session_async, undeclare
+from gcs.bus.state_row import StateView
 from gcs.bus.watch import WatchModel, subscribe
 from gcs.mission.status import MissionStatus
-from gcs.web.model import ViewModel
+from gcs.web.model import ViewModel, round_vectors
 from gcs.web.source import ActionRefused, Source
 
 __all__ = ["BusSource"]
 
 log = logging.getLogger(__name__)
+
+# A large swarm's rows are refreshed at 5 Hz, not at every tick: 1000 rows take ~10 ms of
+# Python, and the page on the planner's host must not take the planner's CPU (the planner
+# publishes its status at 5 Hz from 200 vehicles too).
+LARGE_SWARM = 200
+LARGE_ROWS_PERIOD_S = 0.2
 
 
 class BusSource(Source):
@@ -80,6 +88,8 @@ class BusSource(Source):
         self._info_task: asyncio.Task[None] | None = None
         self._t0 = monotonic()
         self._status_seen: MissionStatus | None = None
+        self._shown: dict[str, StateView | None] = {}  # vehicle -> the state its row shows
+        self._rows_at = -math.inf  # when the rows were last refreshed, s (monotonic)
         if mission_info is not None:
             model.set_mission(mission_info.model_dump(mode="json"))
 
@@ -125,26 +135,9 @@ class BusSource(Source):
         ids = set(w.states) | set(w.alive)
         if m.mission is not None:
             ids |= set(m.mission.get("vehicle_ids", ()))
-        for vid in ids:
-            s = w.states.get(vid)
-            if s is None:
-                m.set_vehicle({"id": vid, "ok": False, "position": None, "velocity": None})
-                continue
-            m.set_vehicle({
-                "id": vid,
-                "ok": w.vehicle_ok(vid),
-                "position": s.position,
-                "velocity": s.velocity,
-                "mode": s.mode,
-                "armed": s.armed,
-                "landed": s.landed.value,
-                "battery_v": s.battery_v,
-                "battery_remaining": s.battery_remaining,
-                "link_quality": s.link_quality,
-                "autopilot": s.autopilot,
-                "age_s": round(now - w.received_s[vid], 2),
-            })
-            m.add_path_point(vid, s.position)
+        if len(ids) < LARGE_SWARM or now - self._rows_at >= LARGE_ROWS_PERIOD_S:
+            self._rows_at = now
+            self._refresh_rows(ids, now)
         st = w.status
         if st is not None and st is not self._status_seen:
             self._status_seen = st
@@ -154,6 +147,41 @@ class BusSource(Source):
                 log.debug("status not shown: %s", e)
         if st is not None:
             m.add_metrics(m.t, st.min_separation_m, st.obstacle_distance_m, st.wall_distance_m)
+
+    def _refresh_rows(self, ids: set[str], now: float) -> None:
+        """Every vehicle's row; a vehicle with no new state keeps its row but for its link
+        state and age."""
+        m, w, shown = self.model, self.watch, self._shown
+        changed: list[tuple[str, StateView]] = []
+        for vid in ids:
+            s = w.states.get(vid)
+            if s is None:
+                if vid not in shown:
+                    shown[vid] = None
+                    m.set_vehicle({"id": vid, "ok": False, "position": None, "velocity": None})
+            elif shown.get(vid) is s:  # no new state since the last refresh: its row stands
+                m.refresh_vehicle(vid, w.vehicle_ok(vid), round(now - w.received_s[vid], 2))
+            else:
+                shown[vid] = s
+                changed.append((vid, s))
+        positions = round_vectors([s.position for _, s in changed])
+        velocities = round_vectors([s.velocity for _, s in changed])
+        for (vid, s), p, v in zip(changed, positions, velocities, strict=True):
+            m.set_vehicle({
+                "id": vid,
+                "ok": w.vehicle_ok(vid),
+                "position": p,
+                "velocity": v,
+                "mode": s.mode,
+                "armed": s.armed,
+                "landed": s.landed.value,
+                "battery_v": s.battery_v,
+                "battery_remaining": s.battery_remaining,
+                "link_quality": s.link_quality,
+                "autopilot": s.autopilot,
+                "age_s": round(now - w.received_s[vid], 2),
+            }, rounded=True)
+            m.add_path_point(vid, p, rounded=True)
 
     # ---- the operator's actions ---------------------------------------------------------------
     def _check_writable(self) -> zenoh.Session:

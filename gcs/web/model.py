@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
-__all__ = ["ViewModel", "wall_distance"]
+import numpy as np
+
+__all__ = ["PathRing", "ViewModel", "round_vectors", "wall_distance"]
 
 Vec = Sequence[float]
 
@@ -40,8 +42,60 @@ def _finite(x: float | None) -> float | None:
 def _r(v: Vec | None, nd: int = 3) -> list[float] | None:
     if v is None:
         return None
-    out = [round(float(x), nd) for x in v]
-    return out if all(math.isfinite(x) for x in out) else None
+    # An array's own tolist() (a numpy scalar's round() is ten times a float's).
+    to_list = getattr(v, "tolist", None)
+    out = [round(x, nd) for x in (to_list() if to_list is not None else map(float, v))]
+    return out if all(map(math.isfinite, out)) else None
+
+
+def round_vectors(vectors: Sequence[Vec | None], nd: int = 3) -> list[list[float] | None]:
+    """:func:`_r` of many 3-vectors at once (a swarm's positions: one numpy call, not a
+    Python round per number); None and non-finite vectors give None."""
+    if not vectors:
+        return []
+    a = np.full((len(vectors), 3), np.nan)
+    given = [k for k, v in enumerate(vectors) if v is not None]
+    if given:
+        a[given] = [vectors[k] for k in given]
+    ok = np.isfinite(a).all(axis=1).tolist()
+    return [row if good else None for row, good in zip(np.round(a, nd).tolist(), ok,
+                                                          strict=True)]
+
+
+class PathRing:
+    """A vehicle's newest ``size`` path points (m, world ENU) in one array, oldest first when
+    read. An array, not a list per point: a thousand vehicles' paths are 1.5 million points,
+    and as Python objects every full collection of the garbage collector walked them all
+    (0.4 s at a time, measured in ``gcs web`` at 1000 vehicles)."""
+
+    __slots__ = ("_a", "_n", "_next", "last")
+
+    def __init__(self, size: int) -> None:
+        self._a = np.empty((max(1, size), 3))
+        self._n = 0
+        self._next = 0
+        self.last: tuple[float, ...] | None = None  # the newest point
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, p: tuple[float, ...]) -> None:
+        self._a[self._next] = p
+        self._next = (self._next + 1) % len(self._a)
+        self._n = min(self._n + 1, len(self._a))
+        self.last = p
+
+    def tolist(self) -> list[list[float]]:
+        """Every point, oldest first."""
+        if self._n < len(self._a):
+            return self._a[: self._n].tolist()
+        return np.concatenate((self._a[self._next :], self._a[: self._next])).tolist()
+
+    def __iter__(self) -> Iterator[list[float]]:
+        return iter(self.tolist())
+
+    def __getitem__(self, k: int) -> list[float]:
+        return self.tolist()[k]
 
 
 def wall_distance(points: Iterable[Vec], lo: Vec, hi: Vec, floor: bool = False) -> float | None:
@@ -78,11 +132,11 @@ class ViewModel:
         self.vehicles: dict[str, dict[str, Any]] = {}
         self.status: dict[str, Any] | None = None
         self.events: deque[dict[str, Any]] = deque(maxlen=max_events)
-        self.paths: dict[str, deque[list[float]]] = {}
+        self.paths: dict[str, PathRing] = {}
         self.history: deque[list[float | None]] = deque(maxlen=max_history)
         self.replay: dict[str, Any] | None = None
         self.t = 0.0
-        self._new_paths: dict[str, list[list[float]]] = {}
+        self._new_paths: dict[str, list[tuple[float, ...]]] = {}
         self._new_history: list[list[float | None]] = []
         self._event_serial = 0
         self._mission_changed = False
@@ -93,12 +147,24 @@ class ViewModel:
         self.mission = dict(info) if info is not None else None
         self._mission_changed = True
 
-    def set_vehicle(self, row: Mapping[str, Any]) -> None:
-        """One vehicle's row (see the module docstring); ``row["id"]`` names it."""
+    def set_vehicle(self, row: Mapping[str, Any], rounded: bool = False) -> None:
+        """One vehicle's row (see the module docstring); ``row["id"]`` names it. ``rounded``:
+        its position and velocity are already lists rounded to mm (:func:`round_vectors`),
+        and the row (a dict of the caller's own) is held as it is."""
+        if rounded and isinstance(row, dict):
+            self.vehicles[str(row["id"])] = row
+            return
         row = dict(row)
-        row["position"] = _r(row.get("position"))
-        row["velocity"] = _r(row.get("velocity"))
+        if not rounded:
+            row["position"] = _r(row.get("position"))
+            row["velocity"] = _r(row.get("velocity"))
         self.vehicles[str(row["id"])] = row
+
+    def refresh_vehicle(self, vid: str, ok: bool, age_s: float) -> None:
+        """Only the link state and the age of ``vid``'s row (its state is unchanged)."""
+        row = self.vehicles.get(vid)
+        if row is not None:
+            row["ok"], row["age_s"] = ok, age_s
 
     def set_status(self, status: Mapping[str, Any] | None) -> None:
         """The swarm's status (a :class:`gcs.bus.schema.SwarmStatus` as a dict); a changed
@@ -123,16 +189,17 @@ class ViewModel:
         self.events.append({"n": self._event_serial, "t": round(self.t if t is None else t, 2),
                             "kind": kind, "vehicle": vehicle, "detail": detail[:300]})
 
-    def add_path_point(self, vid: str, position: Vec | None) -> None:
+    def add_path_point(self, vid: str, position: Vec | None, rounded: bool = False) -> None:
         """Extend ``vid``'s path with ``position`` (m) unless it is within ``path_step_m`` of
-        the last point."""
-        p = _r(position)
-        if p is None:
+        the last point; ``rounded``: it is a list rounded to mm already."""
+        r = position if rounded else _r(position)
+        if r is None:
             return
+        p = tuple(r)
         path = self.paths.get(vid)
         if path is None:
-            path = self.paths[vid] = deque(maxlen=self.max_path_points)
-        if path and math.dist(path[-1], p) < self.path_step_m:
+            path = self.paths[vid] = PathRing(self.max_path_points)
+        if path.last is not None and math.dist(path.last, p) < self.path_step_m:
             return
         path.append(p)
         self._new_paths.setdefault(vid, []).append(p)
@@ -170,7 +237,7 @@ class ViewModel:
             "mode": self.mode,
             "read_only": self.read_only,
             "mission": self.mission,
-            "paths": {k: list(v) for k, v in self.paths.items()},
+            "paths": {k: v.tolist() for k, v in self.paths.items()},
             "history": list(self.history),
             **self._common(),
         }

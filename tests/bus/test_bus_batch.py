@@ -20,6 +20,7 @@ from gcs.bus.batch import (
     encode_setpoints,
     encode_states,
 )
+from gcs.bus.batch_columns import decode_state_columns
 from gcs.bus.guard import GuardSettings
 from gcs.bus.keys import KeySpace
 from gcs.bus.link_bridge import LinkBridge
@@ -34,6 +35,7 @@ from gcs.bus.schema import (
     decode,
 )
 from gcs.bus.shards import ShardTable
+from gcs.bus.state_row import StateRow
 from gcs.bus.watch import WatchModel, subscribe
 from links.base import LandedState
 from links.memory import MemoryLink
@@ -90,6 +92,21 @@ def test_state_batches_round_trip(sts: list[VehicleState]):
     back = decode_states(encode_states(sts, sent_s=sent, source=src))
     assert back.source == src and back.sent_s == sent
     assert [s.model_dump() for s in back.states] == [s.model_dump() for s in sts]
+
+
+@settings(max_examples=150, deadline=None)
+@given(states())
+def test_a_batch_row_reads_as_the_state_it_carries(sts: list[VehicleState]):
+    """StateRow (what gcs watch and the web view hold per vehicle) gives every field of the
+    VehicleState the batch carries, without building one."""
+    src = sts[0].source if sts else ""
+    sent = sts[0].sent_s if sts else 0.0
+    c = decode_state_columns(encode_states(sts, sent_s=sent, source=src))
+    fields = set(VehicleState.model_fields) - {"v", "type"}
+    for i, s in enumerate(sts):
+        row = StateRow(c, i)
+        assert {f: getattr(row, f) for f in fields} == {f: getattr(s, f) for f in fields}
+        assert row.state().model_dump() == s.model_dump()
 
 
 @settings(max_examples=150, deadline=None)

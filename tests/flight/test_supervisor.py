@@ -73,6 +73,23 @@ def test_phases_run_in_order_and_every_phase_is_observed(tmp_path: Path) -> None
     assert np.all(world.state.position[:, 2] <= mission.arena.lo[2] + 0.02)
 
 
+def test_on_connected_is_called_once_after_connect_before_arming() -> None:
+    """gcs start freezes its start-up heap there (gcs.bus.tuning.settle_heap): the hook runs
+    once, when every vehicle is connected and none is armed yet."""
+    mission = load_mission(SHORT)
+    seen: list[tuple[Phase, bool]] = []
+    flying: list[tuple[Supervisor, FastWorld]] = []
+
+    def connected() -> None:
+        sup, world = flying[0]
+        armed = any(h.telemetry().armed for h in world.handles.values())  # type: ignore[union-attr]
+        seen.append((sup.status.phase, armed))
+
+    flying.append(_supervisor(mission, on_connected=connected))
+    assert asyncio.run(flying[0][0].run()).completed
+    assert seen == [(Phase.CONNECT, False)]
+
+
 def test_land_request_lands_before_the_last_goal() -> None:
     mission = load_mission(SHORT)
     requests = OperatorRequests(mission)

@@ -25,13 +25,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["LARGE_SWARM_PARAMS", "ROOT", "Flight", "fly", "make_swarm", "shard_slices",
+__all__ = ["LARGE_SWARM_PARAMS", "ROOT", "SIM_NICE", "Flight", "fly", "make_swarm", "shard_slices",
            "step_periods", "wait_for"]
 
 ROOT = Path(__file__).resolve().parents[2]
 # Arming hundreds of vehicles takes longer than PX4's 10 s disarm-if-no-takeoff
 # (COM_DISARM_PRFLT): the first ones armed would disarm before their take-off command.
 LARGE_SWARM_PARAMS = ("--param", "COM_DISARM_PRFLT=60")
+# The simulated vehicles stand in for autopilots with processors of their own: on one machine
+# they run at a lower CPU priority (nice 10), so that they use what the planner and the links
+# leave rather than take their turns. At equal priority on 2 cores the scheduler shares the
+# cores among ten busy processes and a 45 ms control step takes 200-400 ms of wall time
+# (docs/scaleout.md, "What one 2-core machine sustains").
+SIM_NICE = 10
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 _VEHICLE_LINE = re.compile(r"^vehicle (\S+) ", re.M)
 
@@ -52,12 +58,15 @@ def shard_slices(n: int, shards: int, prefix: str = "uav") -> list[str]:
     return [f"{prefix}{k * per + 1}..{prefix}{(k + 1) * per}" for k in range(shards)]
 
 
-def _gcs(args: Sequence[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(
+def _gcs(args: Sequence[str], log: Path, nice: int = 0) -> subprocess.Popen:
+    p = subprocess.Popen(
         [sys.executable, "-m", "gcs.cli.main", *args], cwd=ROOT,
         stdout=log.open("w"), stderr=subprocess.STDOUT,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
+    if nice:  # (not preexec_fn: unsafe in a process with threads, and this one has a sampler)
+        os.setpriority(os.PRIO_PROCESS, p.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+    return p
 
 
 def wait_for(what: Callable[[], bool], timeout_s: float, poll_s: float = 0.2) -> bool:
@@ -111,14 +120,16 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
         timeout_s: float = 300.0, watch_s: float = 8.0,
         planner_args: Sequence[str] = (), sim_args: Sequence[str] = (),
         link_args: Sequence[str] = (), settle_s: float = 0.0,
-        web_port: int | None = None) -> Flight:
+        web_port: int | None = None, sim_nice: int = SIM_NICE) -> Flight:
     """Fly ``mission`` with one ``gcs sim`` + ``gcs link`` pair per slice through a ``gcs
     router`` started with ``router`` (its options), every other process joining with ``bus``
     (``--connect EP`` or ``--zenoh-config FILE``). ``gcs watch`` runs for ``watch_s`` s once
     every link serves its shard. ``settle_s`` > 0: the planner starts that long after every
     link serves (a large shard's stream requests are done by then). ``web_port``: a ``gcs web``
     joins the same way, serving on that loopback port; the vehicles its ``/api/snapshot``
-    showed with a position, at once during the flight, are :attr:`Flight.web_vehicles`."""
+    showed with a position, at once during the flight, are :attr:`Flight.web_vehicles`.
+    ``sim_nice``: the ``gcs sim`` processes run at that much lower CPU priority
+    (:data:`SIM_NICE`; 0: the same as the others)."""
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
     cpu: dict[str, float] = {}
@@ -126,9 +137,9 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
     alive: dict[str, float] = {}
     stop = threading.Event()
 
-    def start(name: str, args: Sequence[str]) -> subprocess.Popen:
+    def start(name: str, args: Sequence[str], nice: int = 0) -> subprocess.Popen:
         logs[name] = tmp / f"{name}.log"
-        procs[name] = _gcs(args, logs[name])
+        procs[name] = _gcs(args, logs[name], nice)
         born[name] = time.monotonic()
         return procs[name]
 
@@ -157,7 +168,7 @@ def fly(tmp: Path, mission: Path, slices: Sequence[str], *, router: Sequence[str
         for k, part in enumerate(slices):
             start(f"sim{k}", ["sim", "--mission", str(mission), "--vehicles", part,
                               "--local-port", "0", "--telemetry-hz", f"{telemetry_hz:g}",
-                              *sim_args])
+                              *sim_args], sim_nice)
             start(f"link{k}", ["link", "--mission", str(mission), "--vehicles", part,
                                "--name", f"shard-{k}", "--position-hz", f"{position_hz:g}",
                                *bus, *link_args])

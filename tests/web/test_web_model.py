@@ -8,10 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.bus.keys import KeySpace
 from gcs.bus.mission_info import MissionInfo
-from gcs.bus.schema import PayloadError, decode, encode
+from gcs.bus.schema import PayloadError, VehicleState, decode, encode
 from gcs.flight.steplog import LogError, StepLogWriter, mission_header
 from gcs.mission import load_mission
+from gcs.web.bus_source import LARGE_ROWS_PERIOD_S, LARGE_SWARM, BusSource
 from gcs.web.embed import parse_address
 from gcs.web.model import ViewModel, wall_distance
 from gcs.web.replay import ReplaySource, load_replay
@@ -178,3 +180,41 @@ def test_geometry_that_comes_late_reaches_pages_already_open() -> None:
     m.set_mission({"mission": "late"})
     assert m.take_update()["mission"] == {"mission": "late"}
     assert "mission" not in m.take_update()
+
+
+def _state(vid: str, seq: int, x: float) -> VehicleState:
+    return VehicleState(vehicle_id=vid, seq=seq, stamp_s=seq * 0.1, sent_s=1e9 + seq,
+                        position=(x, 1.23456, 1.5), velocity=(0.1, 0.0, 0.0), source="shard-0")
+
+
+@pytest.mark.parametrize("n", [3, LARGE_SWARM])
+def test_bus_rows_show_each_new_state_and_age_the_rest(n: int) -> None:
+    """A vehicle with a new state gets a new row (rounded, its path extended); one without
+    keeps its row with a fresh age; a large swarm's rows refresh every LARGE_ROWS_PERIOD_S,
+    not at every tick (a small one's at every tick)."""
+    clock = Clock()
+    model = ViewModel()
+    src = BusSource(model, KeySpace("web-test"), monotonic=clock)
+    ids = [f"uav{k}" for k in range(n)]
+    for vid in ids:
+        src.watch.on_state(vid, (_state(vid, 1, 1.0), clock.t))
+    src.tick()
+    row = model.vehicles["uav0"]
+    assert row["position"] == [1.0, 1.235, 1.5] and row["ok"] and row["age_s"] == 0.0
+    clock.t += 0.1
+    src.watch.on_state("uav0", (_state("uav0", 2, 2.0), clock.t))
+    src.tick()
+    moved = model.vehicles["uav0"]["position"][0]
+    assert moved == (1.0 if n >= LARGE_SWARM else 2.0)
+    clock.t += LARGE_ROWS_PERIOD_S
+    src.tick()
+    assert model.vehicles["uav0"]["position"][0] == 2.0
+    assert [p[0] for p in model.paths["uav0"]] == [1.0, 2.0]
+    stale = model.vehicles["uav1"]  # no new state: the same row, older
+    assert stale["position"] == [1.0, 1.235, 1.5]
+    assert stale["age_s"] == round(clock.t - 100.0, 2)
+    clock.t += 2.0
+    src.tick()
+    assert not model.vehicles["uav1"]["ok"]  # unheard past the loss timeout
+    update = json.loads(json.dumps(model.take_update()))
+    assert len(update["vehicles"]) == n

@@ -20,6 +20,7 @@ from gcs.app.service import (
 )
 from gcs.bus.link_bridge import LinkBridge
 from gcs.bus.session import BusConfigError, EndpointInUse, open_session_async
+from gcs.bus.tuning import settle_heap
 from gcs.cli.commands.live import (
     default_endpoint,
     key_space,
@@ -178,6 +179,7 @@ def link(args: argparse.Namespace) -> int:
                 env = guard.envelope.describe() if guard.envelope else "none"
                 print(f"gcs link: serving {', '.join(handles)} on {keys.prefix} (envelope: "
                       f"{env}); Ctrl-C stops", flush=True)
+                settle_heap()
                 try:
                     await asyncio.Event().wait()
                 finally:

@@ -8,6 +8,7 @@ import asyncio
 import sys
 
 from gcs.bus.session import BusConfigError
+from gcs.bus.tuning import settle_heap
 from gcs.cli.commands.bus_clients import client_keys, default_sender
 from gcs.cli.commands.live import quiet_logging, session_options, until_signal
 from gcs.cli.common import ExitCode, UserError
@@ -50,6 +51,7 @@ def _serve(source: Source, host: str, port: int, what: str) -> int:
         server = WebServer(source, host=host, port=port)
         url = await server.start()
         print(f"{what}: {url} (Ctrl-C stops)", flush=True)
+        settle_heap()  # the page shares a host with the planner: keep its collections short
         try:
             await asyncio.Event().wait()
         finally:
