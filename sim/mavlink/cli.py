@@ -74,7 +74,8 @@ class SimOptions:
         vehicles = len(positions) if positions else ns.vehicles
         return cls(
             vehicles=vehicles, positions=positions, spacing=ns.spacing,
-            first_system_id=ns.first_system_id, gcs_host=ns.gcs_host, gcs_port=ns.gcs_port,
+            first_system_id=ns.first_system_id, gcs_host=ns.gcs_host,
+            gcs_port=14540 if ns.gcs_port is None else ns.gcs_port,
             local_host=ns.bind, local_port=ns.local_port, shared_port=ns.shared_port,
             telemetry_hz=ns.telemetry_hz, params=tuple(ns.param or ()),
             physics_hz=getattr(ns, "physics_hz", 200.0),
@@ -165,8 +166,11 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     parser.add_argument("--first-system-id", type=_positive_int, default=1,
                         help="MAVLink system id of vehicle 0 (vehicle i: +i; default 1)")
     parser.add_argument("--gcs-host", default="127.0.0.1", help="where telemetry goes first")
-    parser.add_argument("--gcs-port", type=int, default=14540,
-                        help="GCS UDP port of vehicle 0 (vehicle i: +i; 0: wait to be contacted)")
+    parser.add_argument("--gcs-port", type=int, default=None,
+                        help="GCS UDP port of vehicle 0 (vehicle i: +i; 0: wait to be contacted; "
+                             "default 14540, or with --mission where each vehicle's udpin:// "
+                             "link listens; given with --mission, the k-th link port's vehicles "
+                             "send to it + k, e.g. through gcs impair)")
     parser.add_argument("--bind", default="127.0.0.1", help="local address to listen on")
     parser.add_argument("--local-port", type=int, default=14580,
                         help="local UDP port of vehicle 0 (vehicle i: +i; 0: OS-assigned)")

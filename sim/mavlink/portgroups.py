@@ -22,7 +22,7 @@ import numpy as np
 from .signing import VehicleSigning
 from .swarm import Endpoint, SimSwarm
 
-__all__ = ["PortGroup", "SwarmSet", "port_groups"]
+__all__ = ["PortGroup", "SwarmSet", "port_groups", "retarget"]
 
 _ANY = ("0.0.0.0", "", "::")
 
@@ -54,6 +54,13 @@ def port_groups(uris: Sequence[str], default_host: str = "127.0.0.1") -> list[Po
         host = parts.hostname or ""
         groups.setdefault((default_host if host in _ANY else host, port), []).append(row)
     return [PortGroup(h, p, tuple(rows)) for (h, p), rows in groups.items()]
+
+
+def retarget(groups: Sequence[PortGroup], host: str, base_port: int) -> list[PortGroup]:
+    """``groups`` sending to ``host``, group k to ``base_port + k`` instead of where their links
+    listen: ``gcs sim --mission M --gcs-port P`` puts a proxy (``gcs impair``) or a router in
+    between. With a port per vehicle, vehicle i sends to ``P + i``."""
+    return [PortGroup(host, base_port + k, g.rows) for k, g in enumerate(groups)]
 
 
 class SwarmSet:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 
 import numpy as np
 
-from sim.mavlink.portgroups import PortGroup, SwarmSet, port_groups
+from sim.mavlink.cli import SimOptions, add_sim_arguments
+from sim.mavlink.portgroups import PortGroup, SwarmSet, port_groups, retarget
 from tests.support.net import free_udp_range
 
 
@@ -14,6 +16,22 @@ def test_vehicles_sharing_a_port_form_one_group_in_order() -> None:
     uris = ["udpin://127.0.0.1:14600", "udpin://0.0.0.0:14601", "udpin://127.0.0.1:14600"]
     assert port_groups(uris) == [PortGroup("127.0.0.1", 14600, (0, 2)),
                                  PortGroup("127.0.0.1", 14601, (1,))]
+
+
+def test_a_given_gcs_port_puts_the_kth_link_port_at_it_plus_k() -> None:
+    """gcs sim --mission M --gcs-port P (a gcs impair in between, docs/security.md): the
+    vehicles of the k-th link port send to P + k, in the groups they had."""
+    uris = ["udpin://127.0.0.1:14600", "udpin://127.0.0.1:14601", "udpin://127.0.0.1:14600"]
+    assert retarget(port_groups(uris) or [], "127.0.0.2", 24540) == [
+        PortGroup("127.0.0.2", 24540, (0, 2)), PortGroup("127.0.0.2", 24541, (1,))]
+
+
+def test_the_gcs_port_is_left_to_the_mission_unless_given() -> None:
+    parser = argparse.ArgumentParser()
+    add_sim_arguments(parser)
+    assert parser.parse_args([]).gcs_port is None
+    assert SimOptions.from_namespace(parser.parse_args([])).gcs_port == 14540
+    assert SimOptions.from_namespace(parser.parse_args(["--gcs-port", "24540"])).gcs_port == 24540
 
 
 def test_any_other_link_keeps_the_old_layout() -> None:

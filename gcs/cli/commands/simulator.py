@@ -14,7 +14,7 @@ from gcs.cli.ports import in_use_error
 from gcs.mission import Mission
 from gcs.mission.slices import select
 from sim.mavlink.cli import SimOptions, run_sim
-from sim.mavlink.portgroups import port_groups
+from sim.mavlink.portgroups import port_groups, retarget
 
 __all__ = ["run"]
 
@@ -98,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         opts = replace(opts, vehicles=len(sysids), first_system_id=first,
                        positions=tuple(tuple(map(float, p)) for p in starts))
         groups = port_groups([v.link for v in vehicles], default_host=opts.gcs_host)
+        if groups is not None and args.gcs_port is not None:  # something in between
+            groups = retarget(groups, opts.gcs_host, args.gcs_port)
         if groups is not None:  # udpin:// links: each vehicle sends where its link listens
             opts = replace(opts, port_groups=tuple(groups), system_ids=tuple(
                 s if s is not None else first + k for k, s in enumerate(sysids)))
