@@ -59,8 +59,10 @@ def port_groups(uris: Sequence[str], default_host: str = "127.0.0.1") -> list[Po
 def retarget(groups: Sequence[PortGroup], host: str, base_port: int) -> list[PortGroup]:
     """``groups`` sending to ``host``, group k to ``base_port + k`` instead of where their links
     listen: ``gcs sim --mission M --gcs-port P`` puts a proxy (``gcs impair``) or a router in
-    between. With a port per vehicle, vehicle i sends to ``P + i``."""
-    return [PortGroup(host, base_port + k, g.rows) for k, g in enumerate(groups)]
+    between. With a port per vehicle, vehicle i sends to ``P + i``. ``base_port`` 0: every
+    group waits to be contacted, as ``--gcs-port 0`` does without a mission."""
+    return [PortGroup(host, base_port + k if base_port else 0, g.rows)
+            for k, g in enumerate(groups)]
 
 
 class SwarmSet:

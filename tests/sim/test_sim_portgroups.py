@@ -24,6 +24,7 @@ def test_a_given_gcs_port_puts_the_kth_link_port_at_it_plus_k() -> None:
     uris = ["udpin://127.0.0.1:14600", "udpin://127.0.0.1:14601", "udpin://127.0.0.1:14600"]
     assert retarget(port_groups(uris) or [], "127.0.0.2", 24540) == [
         PortGroup("127.0.0.2", 24540, (0, 2)), PortGroup("127.0.0.2", 24541, (1,))]
+    assert [g.gcs_port for g in retarget(port_groups(uris) or [], "127.0.0.1", 0)] == [0, 0]
 
 
 def test_the_gcs_port_is_left_to_the_mission_unless_given() -> None:
