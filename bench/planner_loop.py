@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import cProfile
+import gc
 import itertools
 import json
 import os
@@ -139,12 +140,17 @@ class _Clock:
             await asyncio.wait([job], timeout=1.0)
 
 
-def measure(n: int, steps: int, profile: str | None = None) -> dict[str, Any]:
-    """CPU ms per control step of the live planner flying N vehicles (see the module doc)."""
+def measure(n: int, steps: int, profile: str | None = None,
+            settle: bool = False) -> dict[str, Any]:
+    """CPU ms per control step of the live planner flying N vehicles (see the module doc).
+    ``settle``: freeze the start-up heap before the flight, as ``gcs start`` does once its
+    vehicles are connected (:func:`gcs.bus.tuning.settle_heap`). ``gc2_pauses_ms`` in the
+    result: every full (generation 2) garbage collection during the flight, ms."""
     sys.path.insert(0, str(REPO / "missions" / "tools"))
     from make_swarm import swarm_mission
 
     from gcs.bus.schema import SwarmStatus, encode
+    from gcs.bus.tuning import settle_heap
     from gcs.flight.steplog import StepLogWriter, mission_header
     from gcs.flight.supervisor import FlightRules, Supervisor
     from gcs.mission.loading import load_mission
@@ -178,10 +184,26 @@ def measure(n: int, steps: int, profile: str | None = None) -> dict[str, Any]:
             finally:
                 sup.control.cancel()
 
+        if settle:
+            settle_heap()
+        pauses: list[float] = []
+        started: list[float] = []
+
+        def on_gc(phase: str, info: dict[str, Any]) -> None:
+            if info["generation"] == 2:
+                if phase == "start":
+                    started[:] = [time.perf_counter()]
+                elif started:
+                    pauses.append((time.perf_counter() - started[0]) * 1e3)
+
         prof = cProfile.Profile() if profile else None
         if prof:
             prof.enable()
-        asyncio.run(fly())
+        gc.callbacks.append(on_gc)
+        try:
+            asyncio.run(fly())
+        finally:
+            gc.callbacks.remove(on_gc)
         if prof:
             prof.disable()
             prof.dump_stats(profile)
@@ -196,7 +218,7 @@ def measure(n: int, steps: int, profile: str | None = None) -> dict[str, Any]:
             "p90_ms": float(np.percentile(per, 90)), "core_pct": mean * rate / 10.0,
             "rate_hz": rate, "log_kb_per_step": log_bytes / 1e3 / max(1, len(clock.marks)),
             "status_kb_per_step": sent[0] / 1e3 / max(1, len(clock.marks)),
-            "min_separation_m": sup.tracker.min_separation}
+            "min_separation_m": sup.tracker.min_separation, "gc2_pauses_ms": pauses}
 
 
 def _baseline(rev: str, sizes: list[int], steps: int,

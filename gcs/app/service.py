@@ -43,7 +43,13 @@ from gcs.flight.requests import OperatorRequests
 from gcs.flight.steplog import StepLogWriter, mission_header
 from gcs.flight.supervisor import FlightRules, Supervisor
 from gcs.mission import Mission, VehicleSpec
-from gcs.mission.status import MissionEvent, MissionStatus, MissionSummary
+from gcs.mission.status import (
+    LARGE_SWARM_STATUS_N,
+    LARGE_SWARM_STATUS_PERIOD_S,
+    MissionEvent,
+    MissionStatus,
+    MissionSummary,
+)
 from gcs.web.embed import WebOptions, serve_live
 from links.base import Link, VehicleHandle
 from links.clock import LoopClock
@@ -152,10 +158,6 @@ async def open_links(
         if missing:
             raise RuntimeError(f"no link serves {', '.join(missing)}")
         yield {v.id: handles[v.id] for v in vehicles}, links
-
-
-LARGE_SWARM_STATUS_N = 200  # vehicles from which the live status goes out at 5 Hz
-LARGE_SWARM_STATUS_PERIOD_S = 0.2
 
 
 def status_period(mission: Mission) -> float:

@@ -99,9 +99,5 @@ class StateRow:
     def autopilot(self) -> str:
         return self._c.autopilots[self._i]
 
-    def state(self) -> VehicleState:
-        """The row as the :class:`VehicleState` it carries."""
-        return self._c.state(self._i)
-
 
 StateView = VehicleState | StateRow  # what a reader of the newest states holds per vehicle

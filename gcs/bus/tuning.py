@@ -7,12 +7,11 @@ only what the control loop allocates, which keeps their pauses (the tail of the 
 short. Nothing here runs at import time.
 
 ``gcs start`` calls it once the connect phase is over (:class:`~gcs.flight.supervisor.Supervisor`'s
-``on_connected``), ``gcs link`` once it serves. Measured on the planner of 1000 vehicles
-(``bench.planner_loop`` with ``gc.callbacks``): without it a full collection came every ~5 s of
-flight and took 100-200 ms (about 150 000 objects alive after set-up), and a control step
-that waits for one sends its set points that much later, which the safety filter then allows
-for over its next 100 steps (:mod:`gcs.formation.timing`): the swarm slowed for 10 s each
-time. With it the same flight's full collections took under 1 ms.
+``on_connected``), ``gcs link`` once it serves, ``gcs web`` once it listens. A control step that
+waits for a full collection sends its set points that much later, which the safety filter
+then allows for over its next 100 steps (:mod:`gcs.formation.timing`). ``bench.bench_gc_pauses``
+measures the planner's step of 1000 vehicles both ways (3 full collections in 30 s of flight,
+the longest 61 ms as is and 0.4 ms frozen, on the 2-core machine).
 """
 
 from __future__ import annotations

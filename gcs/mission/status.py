@@ -11,8 +11,14 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field, fields
 
-__all__ = ["LiveGoal", "LiveGoalOutcome", "MissionEvent", "MissionStatus", "MissionSummary",
-           "Phase", "SafetyViolation", "VehicleOutcome"]
+__all__ = ["LARGE_SWARM_STATUS_N", "LARGE_SWARM_STATUS_PERIOD_S", "LiveGoal", "LiveGoalOutcome",
+           "MissionEvent", "MissionStatus", "MissionSummary", "Phase", "SafetyViolation",
+           "VehicleOutcome"]
+
+# From this many vehicles the live status goes out at 5 Hz, not every control step (the
+# planner, gcs.app.service.status_period), and the web view refreshes its vehicle rows as often.
+LARGE_SWARM_STATUS_N = 200
+LARGE_SWARM_STATUS_PERIOD_S = 0.2
 
 
 class Phase(str, enum.Enum):

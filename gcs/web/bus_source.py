@@ -30,19 +30,13 @@ from gcs.bus.schema import BusEvent, SwarmStatus
 from gcs.bus.session import SessionOptions, Undeclarable, open_session_async, undeclare
 from gcs.bus.state_row import StateView
 from gcs.bus.watch import WatchModel, subscribe
-from gcs.mission.status import MissionStatus
+from gcs.mission.status import LARGE_SWARM_STATUS_N, LARGE_SWARM_STATUS_PERIOD_S, MissionStatus
 from gcs.web.model import ViewModel, round_vectors
 from gcs.web.source import ActionRefused, Source
 
 __all__ = ["BusSource"]
 
 log = logging.getLogger(__name__)
-
-# A large swarm's rows are refreshed at 5 Hz, not at every tick: 1000 rows take ~10 ms of
-# Python, and the page on the planner's host must not take the planner's CPU (the planner
-# publishes its status at 5 Hz from 200 vehicles too).
-LARGE_SWARM = 200
-LARGE_ROWS_PERIOD_S = 0.2
 
 
 class BusSource(Source):
@@ -135,7 +129,9 @@ class BusSource(Source):
         ids = set(w.states) | set(w.alive)
         if m.mission is not None:
             ids |= set(m.mission.get("vehicle_ids", ()))
-        if len(ids) < LARGE_SWARM or now - self._rows_at >= LARGE_ROWS_PERIOD_S:
+        # A large swarm's rows are refreshed as often as the planner sends its status, not at
+        # every tick: a thousand rows are milliseconds of Python on the planner's host.
+        if len(ids) < LARGE_SWARM_STATUS_N or now - self._rows_at >= LARGE_SWARM_STATUS_PERIOD_S:
             self._rows_at = now
             self._refresh_rows(ids, now)
         st = w.status

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -65,8 +65,7 @@ def round_vectors(vectors: Sequence[Vec | None], nd: int = 3) -> list[list[float
 class PathRing:
     """A vehicle's newest ``size`` path points (m, world ENU) in one array, oldest first when
     read. An array, not a list per point: a thousand vehicles' paths are 1.5 million points,
-    and as Python objects every full collection of the garbage collector walked them all
-    (0.4 s at a time, measured in ``gcs web`` at 1000 vehicles)."""
+    and as Python objects every full collection of the garbage collector walked them all."""
 
     __slots__ = ("_a", "_n", "_next", "last")
 
@@ -90,12 +89,6 @@ class PathRing:
         if self._n < len(self._a):
             return self._a[: self._n].tolist()
         return np.concatenate((self._a[self._next :], self._a[: self._next])).tolist()
-
-    def __iter__(self) -> Iterator[list[float]]:
-        return iter(self.tolist())
-
-    def __getitem__(self, k: int) -> list[float]:
-        return self.tolist()[k]
 
 
 def wall_distance(points: Iterable[Vec], lo: Vec, hi: Vec, floor: bool = False) -> float | None:

@@ -106,7 +106,6 @@ def test_a_batch_row_reads_as_the_state_it_carries(sts: list[VehicleState]):
     for i, s in enumerate(sts):
         row = StateRow(c, i)
         assert {f: getattr(row, f) for f in fields} == {f: getattr(s, f) for f in fields}
-        assert row.state().model_dump() == s.model_dump()
 
 
 @settings(max_examples=150, deadline=None)

@@ -13,7 +13,8 @@ from gcs.bus.mission_info import MissionInfo
 from gcs.bus.schema import PayloadError, VehicleState, decode, encode
 from gcs.flight.steplog import LogError, StepLogWriter, mission_header
 from gcs.mission import load_mission
-from gcs.web.bus_source import LARGE_ROWS_PERIOD_S, LARGE_SWARM, BusSource
+from gcs.mission.status import LARGE_SWARM_STATUS_N, LARGE_SWARM_STATUS_PERIOD_S
+from gcs.web.bus_source import BusSource
 from gcs.web.embed import parse_address
 from gcs.web.model import ViewModel, wall_distance
 from gcs.web.replay import ReplaySource, load_replay
@@ -64,7 +65,7 @@ def test_paths_are_thinned_and_bounded_and_updates_carry_only_new_points() -> No
     m.add_path_point("a", (0.05, 0.0, 1.0))  # closer than path_step_m: skipped
     for k in range(1, 10):
         m.add_path_point("a", (0.2 * k, 0.0, 1.0))
-    assert len(m.paths["a"]) == 5 and m.paths["a"][-1] == [1.8, 0.0, 1.0]
+    assert len(m.paths["a"]) == 5 and m.paths["a"].tolist()[-1] == [1.8, 0.0, 1.0]
     first = m.take_update()
     assert len(first["append"]["paths"]["a"]) == 10
     assert m.take_update()["append"]["paths"] == {}
@@ -187,10 +188,10 @@ def _state(vid: str, seq: int, x: float) -> VehicleState:
                         position=(x, 1.23456, 1.5), velocity=(0.1, 0.0, 0.0), source="shard-0")
 
 
-@pytest.mark.parametrize("n", [3, LARGE_SWARM])
+@pytest.mark.parametrize("n", [3, LARGE_SWARM_STATUS_N])
 def test_bus_rows_show_each_new_state_and_age_the_rest(n: int) -> None:
     """A vehicle with a new state gets a new row (rounded, its path extended); one without
-    keeps its row with a fresh age; a large swarm's rows refresh every LARGE_ROWS_PERIOD_S,
+    keeps its row with a fresh age; a large swarm's rows refresh every LARGE_SWARM_STATUS_PERIOD_S,
     not at every tick (a small one's at every tick)."""
     clock = Clock()
     model = ViewModel()
@@ -205,11 +206,11 @@ def test_bus_rows_show_each_new_state_and_age_the_rest(n: int) -> None:
     src.watch.on_state("uav0", (_state("uav0", 2, 2.0), clock.t))
     src.tick()
     moved = model.vehicles["uav0"]["position"][0]
-    assert moved == (1.0 if n >= LARGE_SWARM else 2.0)
-    clock.t += LARGE_ROWS_PERIOD_S
+    assert moved == (1.0 if n >= LARGE_SWARM_STATUS_N else 2.0)
+    clock.t += LARGE_SWARM_STATUS_PERIOD_S
     src.tick()
     assert model.vehicles["uav0"]["position"][0] == 2.0
-    assert [p[0] for p in model.paths["uav0"]] == [1.0, 2.0]
+    assert [p[0] for p in model.paths["uav0"].tolist()] == [1.0, 2.0]
     stale = model.vehicles["uav1"]  # no new state: the same row, older
     assert stale["position"] == [1.0, 1.235, 1.5]
     assert stale["age_s"] == round(clock.t - 100.0, 2)
