@@ -167,12 +167,18 @@ def test_live_page_shows_moving_vehicles_and_flies_a_goal_set_by_click(browser: 
         assert result.get_attribute("data-state") == "accepted", result.text
         assert "accepted by the planner" in result.text
         tol = 1.5 * m_per_px + 0.01  # a pixel's worth, and the page's rounding to 1 cm
-        # The planner flies it: its status (through the bus) has the clicked goal ...
-        status = run(query_mission_status(
-            SessionOptions(connect=(f"tcp/127.0.0.1:{bus}",), mode="client"),
-            KeySpace.for_mission("webclick")), 20)
-        assert status.goal is not None
-        assert abs(status.goal[0] - CLICK[0]) <= tol and abs(status.goal[1] - CLICK[1]) <= tol
+        # The planner flies it: its status (through the bus) has the clicked goal ... An
+        # accepted goal is flown from the next control step, and the status a query reads is
+        # the last one the loop published: on a loaded machine the answer can come first.
+        def status_with_click() -> Any:
+            st = run(query_mission_status(
+                SessionOptions(connect=(f"tcp/127.0.0.1:{bus}",), mode="client"),
+                KeySpace.for_mission("webclick")), 20)
+            near = st.goal is not None and (abs(st.goal[0] - CLICK[0]) <= tol
+                                            and abs(st.goal[1] - CLICK[1]) <= tol)
+            return st if near else None
+
+        status = wait_for(status_with_click, 10, "the clicked goal in the planner's status")
         assert status.goal[2] == pytest.approx(1.0)
         assert status.goal_source.startswith("web")
         # ... the page shows it, and the swarm's barycenter gets there.
