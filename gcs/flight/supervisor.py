@@ -11,17 +11,17 @@ leaves by itself (its autopilot or link lands or disarms it in flight,
 :mod:`gcs.flight.departures`) leaves the formation at once; the others reallocate to N-1 on the
 same step and keep away from where it was last seen. With none left the mission aborts.
 
+What the operator is told (events, the live status) is :mod:`gcs.flight.reporting`.
+
 On cancellation (Ctrl-C) and on any failure after take-off, everyone still flying is told to land.
 """
 
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import logging
 import math
 from collections.abc import Awaitable, Callable, Mapping
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -31,13 +31,14 @@ from gcs.flight.departures import DepartureWatch, FlightStateSource, HandleState
 from gcs.flight.landing import VERTICAL_GAIN, LandingMixin, MissionAborted
 from gcs.flight.losses import LossMixin
 from gcs.flight.preflight import preflight_problems
+from gcs.flight.reporting import ReportingMixin
 from gcs.flight.requests import OperatorRequests
-from gcs.flight.roster import Connectivity, allocation_of, slots_of
+from gcs.flight.roster import Connectivity
+from gcs.flight.rules import FlightRules
 from gcs.flight.sensing import (
     BeliefObserver,
     Estimator,
     HandleFeed,
-    Observation,
     Observer,
     TelemetryFeed,
 )
@@ -46,8 +47,8 @@ from gcs.flight.tracker import MissionTracker
 from gcs.flight.verdict import SafetyJudge
 from gcs.flight.waiting import missing_by_shard, shard_of, waiting_message
 from gcs.formation.allocation import FAST_MIN_N, warm_up
-from gcs.formation.planner import Planner, PlannerConfig, PlanStep
-from gcs.formation.safety import FilterReport, SafetyFilter
+from gcs.formation.planner import Planner, PlannerConfig
+from gcs.formation.safety import SafetyFilter
 from gcs.mission.status import (
     MissionEvent,
     MissionStatus,
@@ -68,46 +69,13 @@ log = logging.getLogger(__name__)
 
 TAKEOFF_HOP_M = 0.3  # m: how high the autopilots take off before the filtered climb
 CLIMB_SPEED = 0.4  # m/s: the filtered climb
-TIMING_NOTE_S = 5.0  # s: at most one "timing:" event this often
-NAMED_FALLBACK = 3  # vehicles named in one safety_fallback event (the rest counted)
-
-
-@dataclass(frozen=True)
-class FlightRules:
-    """How the phase logic decides, where the entry points differ.
-
-    Attributes:
-        takeoff_tolerance_m: take-off is over when every vehicle is within this of the
-            formation altitude, m.
-        offloop_allocation: above ``control.offloop_allocation_above`` vehicles, solve Eq. (3)
-            in a worker thread (live); fast time keeps it in the loop, which is deterministic.
-        status_period_s: publish the status at most this often, s of the supervisor's clock
-            (0: every step).
-        judge_final_states: a run whose vehicles did not all end landed and disarmed (one lost
-            in the air, still armed) is not completed (live: ``gcs start``); fast time takes a
-            removed vehicle out of its world, so nothing is left flying there.
-        max_concurrent_commands: at most this many vehicles' commands (arm, take-off, ...) in
-            flight at once, per phase's batch and for the vehicles coming back after a loss
-            (rejoin or hold and land); a thousand at once fill the links' UDP queues and time
-            out.
-        departure_debounce_s: a vehicle flying on set points whose telemetry says landing, on
-            the ground or disarmed (its autopilot's failsafe, its link's watchdog) for this
-            long, s, has left the formation by itself (:mod:`gcs.flight.departures`).
-    """
-
-    takeoff_tolerance_m: float = 0.15
-    offloop_allocation: bool = True
-    status_period_s: float = 0.0
-    judge_final_states: bool = False
-    max_concurrent_commands: int = 100
-    departure_debounce_s: float = 1.0
 
 
 StatusListener = Callable[[MissionStatus], None]
 EventListener = Callable[[MissionEvent, "str | None", str], None]  # (event, vehicle, detail)
 
 
-class Supervisor(LossMixin, LandingMixin):
+class Supervisor(LossMixin, LandingMixin, ReportingMixin):
     def __init__(
         self,
         mission: Mission,
@@ -206,30 +174,6 @@ class Supervisor(LossMixin, LandingMixin):
         if self._t0 is None:
             self._t0 = now
         return now - self._t0
-
-    def _event(self, event: MissionEvent, detail: str, vehicle_id: str | None = None) -> None:
-        text = f"{vehicle_id}: {detail}" if vehicle_id else detail
-        log.info("%s: %s", event.value, text)
-        if self._log:
-            self._log.event(self._t(), event.value, text)
-        if self._on_event:
-            self._on_event(event, vehicle_id, detail)
-
-    def _status_due(self) -> bool:
-        return (self._last_status is None
-                or self.clock.now() - self._last_status >= self.rules.status_period_s)
-
-    def _publish(self, force: bool = True, **changes: Any) -> None:
-        now = self.clock.now()
-        if not (force or self._status_due()):
-            return  # every caller passes all it knows, so the next one is complete
-        self.status = dataclasses.replace(
-            self.status, **changes,
-            connected=self._links.connected(now), active=tuple(self.active),
-            lost=tuple(sorted(self.lost)))
-        self._last_status = now
-        if self._on_status:
-            self._on_status(self.status)
 
     def _telemetry(self, vid: str) -> VehicleTelemetry | None:
         return self.handles[vid].telemetry()
@@ -447,58 +391,6 @@ class Supervisor(LossMixin, LandingMixin):
             if self._status_due():
                 self._publish_step(goal, belief, obs, plan)
 
-    def _safety_events(self, report: FilterReport | None) -> None:
-        """Tell the operator when vehicles start flying on the filter's fallback (one event per
-        step, naming the first few: a thousand vehicles' spell is not a thousand lines), and
-        of the first breach of a safety distance (at most once each, so a bad spell is one
-        line)."""
-        if report is not None:
-            now = set(report.infeasible)
-            entered = sorted(now - self._fallback)
-            if entered:
-                one = entered[0] if len(entered) == 1 else None
-                if one is not None:  # the event's vehicle id names it
-                    who = ""
-                elif len(entered) <= NAMED_FALLBACK:
-                    who = f"{', '.join(entered[:-1])} and {entered[-1]}: "
-                else:
-                    who = (f"{', '.join(entered[:NAMED_FALLBACK])} and "
-                           f"{len(entered) - NAMED_FALLBACK} more: ")
-                self._event(MissionEvent.SAFETY_FALLBACK, f"{who}safety constraints cannot all "
-                            "be met: flying out of them", one)
-            self._fallback = now
-            # The measured timing is beyond what the filter covers (slowed): one line per
-            # spell of TIMING_NOTE_S, not one per step.
-            t = self.clock.now()
-            if report.timing and t - self._timing_told >= TIMING_NOTE_S:
-                self._timing_told = t
-                self._event(MissionEvent.SAFETY_FALLBACK, f"timing: {report.timing}")
-        breach = self.tracker.first_violation
-        if breach is not None and not self._breach_told:
-            self._breach_told = True
-            self._event(MissionEvent.SAFETY_BREACH, breach.describe())
-
-    def _publish_step(self, goal: np.ndarray, belief: Belief, obs: Observation,
-                      plan: PlanStep | None) -> None:
-        # On the step that reached a goal, goal_index already names the next one: show its
-        # position with it (the last goal's stays shown once there is none).
-        upcoming = self.tracker.current_goal
-        shown = goal if upcoming is None else upcoming
-        known = belief.ids if bool(belief.valid.all()) else belief.known_ids
-        self._publish(
-            force=False, goal_index=self.tracker.goal_index,
-            goal_source=self.tracker.goal_source,
-            goal=tuple(float(x) for x in shown),
-            formation_error_m=None if plan is None else plan.formation_error,
-            min_separation_m=_finite(obs.separation_m),
-            lowest_separation_m=_finite(self.tracker.min_separation),
-            obstacle_distance_m=None if plan is None else _least(plan.obstacle_distance),
-            lowest_obstacle_distance_m=_finite(self.tracker.min_obstacle_distance),
-            wall_distance_m=None if plan is None else _least(plan.wall_distance),
-            lowest_wall_distance_m=_finite(self.tracker.min_wall_distance),
-            allocation={} if plan is None else allocation_of(known, plan.assign),
-            slots={} if plan is None else slots_of(known, plan.slots))
-
     async def _filtered_vertical(self, phase: Phase, target: float, speed: float,
                                  deadline: float, floor: bool = True,
                                  until: Callable[[], bool] | None = None) -> bool:
@@ -593,12 +485,3 @@ class Supervisor(LossMixin, LandingMixin):
 _NAMED_MISSING = 8
 
 
-def _finite(x: float | None) -> float | None:
-    return x if x is not None and np.isfinite(x) else None
-
-
-def _least(x: np.ndarray) -> float | None:
-    """The smallest finite entry of ``x`` (m), or None (no vehicle, or no obstacle)."""
-    finite = np.asarray(x, dtype=float)
-    finite = finite[np.isfinite(finite)]
-    return float(finite.min()) if len(finite) else None
