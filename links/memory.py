@@ -40,6 +40,8 @@ class MemoryVehicle(VehicleHandle):
     ``setpoints`` (how many), ``commands`` (``(name, argument)`` in order; the argument is the
     take-off altitude in m, else None). What it does: ``refuse[command] = answer`` makes that
     command raise :class:`CommandError` with ``answer``; a command in ``hang`` never returns;
+    ``slow[command] = s`` makes it take effect and return ``s`` seconds late (an autopilot
+    answering late, or a resend that arrives late);
     ``is_connected`` is what :meth:`connected` says; ``on_setpoint`` is called with each set
     point.
     """
@@ -54,6 +56,7 @@ class MemoryVehicle(VehicleHandle):
         self.commands: list[tuple[str, float | None]] = []
         self.refuse: dict[str, str] = {}
         self.hang: set[str] = set()
+        self.slow: dict[str, float] = {}
         self.on_setpoint: Callable[[np.ndarray], None] | None = None
 
     def report(
@@ -99,6 +102,8 @@ class MemoryVehicle(VehicleHandle):
         self.commands.append((name, arg))
         if name in self.hang:
             await asyncio.Event().wait()
+        if name in self.slow:
+            await asyncio.sleep(self.slow[name])
         if name in self.refuse:
             raise CommandError(self.vehicle_id, name, self.refuse[name])
 

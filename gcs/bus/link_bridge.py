@@ -104,6 +104,9 @@ class _Vehicle:
     pending: VehicleTelemetry | None = None  # newest snapshot not published yet
     timer: asyncio.TimerHandle | None = None
     commands: set[asyncio.Task[None]] = field(default_factory=set)
+    # The watchdog's own hold / land in flight: a planner command cancels them (see
+    # CommandServer._start_command), so a late hold cannot undo the planner's land.
+    watchdog_commands: set[asyncio.Task[None]] = field(default_factory=set)
     reported: set[str] = field(default_factory=set)  # guard events already published
 
 
@@ -500,11 +503,13 @@ class LinkBridge(CommandServer, BatchServer):
                                  f"no fresh set point for {self.guard_settings.hold_after_s:g} "
                                  f"s: holding, landing in {self.guard_settings.land_after_s:g} s")
                 if action is not WatchdogAction.NONE:
-                    self._guard_command(v, action)
+                    self._guard_command(v, action, watchdog=True)
             await asyncio.sleep(step)
 
-    def _guard_command(self, v: _Vehicle, action: WatchdogAction) -> None:
-        """The bridge's own hold or land (hold first: it stops the vehicle at once)."""
+    def _guard_command(self, v: _Vehicle, action: WatchdogAction, watchdog: bool = False) -> None:
+        """The bridge's own hold or land (hold first: it stops the vehicle at once).
+        ``watchdog``: for a silent planner, so the planner's next command supersedes it (the
+        geofence's landing stays, whatever the planner says)."""
         async def run() -> None:
             steps = [v.handle.hold] + ([v.handle.land] if action is WatchdogAction.LAND else [])
             for step in steps:
@@ -518,6 +523,9 @@ class LinkBridge(CommandServer, BatchServer):
         task = asyncio.get_running_loop().create_task(run())
         v.commands.add(task)
         task.add_done_callback(v.commands.discard)
+        if watchdog:
+            v.watchdog_commands.add(task)
+            task.add_done_callback(v.watchdog_commands.discard)
 
     # events (loop thread)
 

@@ -75,13 +75,25 @@ class CommandServer:
         if cmd.command is not CommandName.DIAGNOSE:  # a question gives no control back
             v.guard.command()
             v.reported.discard(EventKind.PLANNER_SILENT.value)
-        task = asyncio.get_running_loop().create_task(self._run_command(v, cmd, query))
+            # The planner decides again: the watchdog's hold still being sent (a MAVLink
+            # link resends it until acknowledged) must not reach the vehicle after this
+            # command and undo it (a land undone by a late hold leaves it hovering).
+            superseded = list(v.watchdog_commands)
+            for task in superseded:
+                task.cancel()
+        else:
+            superseded = []
+        task = asyncio.get_running_loop().create_task(
+            self._run_command(v, cmd, query, superseded))
         v.commands.add(task)
         task.add_done_callback(v.commands.discard)
 
-    async def _run_command(self, v: Any, cmd: Command, query: zenoh.Query) -> None:
+    async def _run_command(self, v: Any, cmd: Command, query: zenoh.Query,
+                           superseded: list[asyncio.Task[None]]) -> None:
         status, detail = CommandStatus.OK, ""
         try:
+            if superseded:  # cancelled: their last resend is out before this command's first
+                await asyncio.gather(*superseded, return_exceptions=True)
             if cmd.command is CommandName.DIAGNOSE:
                 detail = v.handle.diagnosis()
             else:

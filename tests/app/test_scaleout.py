@@ -78,6 +78,7 @@ def test_two_shards_fly_through_a_tls_router(tmp_path: Path) -> None:
 
 
 @pytest.mark.heavy
+@pytest.mark.timeout(1200)  # above fly()'s own 900 s (the suite's 600 s stopped it mid-landing)
 def test_a_thousand_vehicles_in_four_shards_through_a_router(tmp_path: Path) -> None:
     """Issue 13's swarm on this 2-core machine: 1000 vehicles in 4 sim + 4 link shards, one
     planner, a router and ``gcs web`` beside them, flown at 10 Hz to completion, safe (the
@@ -155,6 +156,7 @@ def test_router_errors_are_one_line() -> None:
 
 
 @pytest.mark.heavy
+@pytest.mark.timeout(900)  # above fly()'s own 600 s
 def test_five_hundred_vehicles_in_two_shards_through_a_router(tmp_path: Path) -> None:
     """What this 2-core machine sustains (README, scale-out): 500 vehicles in 2 sim + 2 link
     shards through a router complete safely, none lost (the rate they fly at is

@@ -109,6 +109,41 @@ def test_bridge_drops_stale_setpoints_and_lands_for_a_silent_planner():
     asyncio.run(main())
 
 
+def test_a_planner_land_is_not_undone_by_the_watchdogs_late_hold():
+    """Found flying 1000 vehicles: the planner's set points stop while it sends a thousand
+    land commands; the watchdog of a vehicle whose land comes late has started a hold by then,
+    and the hold (resent until acknowledged, on a loaded link) reached the vehicle after the
+    land: it hovered at the handover height until the landing timed out. The planner's
+    command cancels the watchdog's, and runs only once that one is over."""
+    async def main():
+        with session_pair() as (link_side, planner_side, _):
+            link = MemoryLink(["v1"])
+            await link.start()
+            late_hold = GuardSettings(envelope=ROOM, max_age_s=0.3, hold_after_s=0.3,
+                                      land_after_s=3.0)
+            async with (
+                LinkBridge(link_side, link, KEYS, guard=late_hold),
+                BusFleet(planner_side, KEYS, ["v1"]) as fleet,
+            ):
+                v, h = link.vehicle("v1"), fleet.handles["v1"]
+
+                def applied():
+                    _flying(v)
+                    h.set_velocity(np.array([0.0, 0.0, -0.2]))
+                    return v.last_velocity is not None
+
+                await wait_until(applied)
+                v.slow["hold"] = 1.0  # the hold takes effect a second late
+                await wait_until(lambda: ("hold", None) in v.commands, timeout_s=5.0)
+                await h.land()
+                assert v.telemetry().mode == "LAND"
+                await asyncio.sleep(1.5)  # past the hold's second
+                assert v.telemetry().mode == "LAND"
+                assert v.commands == [("hold", None), ("land", None)]
+
+    asyncio.run(main())
+
+
 def test_bridge_cuts_rogue_setpoints_to_the_envelope_and_lands_beyond_the_fence():
     async def main():
         with session_pair() as (link_side, planner_side, _):
