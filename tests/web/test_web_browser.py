@@ -167,6 +167,10 @@ def test_live_page_shows_moving_vehicles_and_flies_a_goal_set_by_click(browser: 
         assert result.get_attribute("data-state") == "accepted", result.text
         assert "accepted by the planner" in result.text
         tol = 1.5 * m_per_px + 0.01  # a pixel's worth, and the page's rounding to 1 cm
+
+        def at_click(xy: Any) -> bool:
+            return bool(xy) and abs(xy[0] - CLICK[0]) <= tol and abs(xy[1] - CLICK[1]) <= tol
+
         # The planner flies it: its status (through the bus) has the clicked goal ... An
         # accepted goal is flown from the next control step, and the status a query reads is
         # the last one the loop published: on a loaded machine the answer can come first.
@@ -174,9 +178,7 @@ def test_live_page_shows_moving_vehicles_and_flies_a_goal_set_by_click(browser: 
             st = run(query_mission_status(
                 SessionOptions(connect=(f"tcp/127.0.0.1:{bus}",), mode="client"),
                 KeySpace.for_mission("webclick")), 20)
-            near = st.goal is not None and (abs(st.goal[0] - CLICK[0]) <= tol
-                                            and abs(st.goal[1] - CLICK[1]) <= tol)
-            return st if near else None
+            return st if at_click(st.goal) else None
 
         status = wait_for(status_with_click, 10, "the clicked goal in the planner's status")
         assert status.goal[2] == pytest.approx(1.0)
@@ -186,8 +188,7 @@ def test_live_page_shows_moving_vehicles_and_flies_a_goal_set_by_click(browser: 
             g = d.execute_script("const g = document.getElementById('live-goal');"
                                  "return g && [+g.dataset.x, +g.dataset.y];")
             # Until the next status update the page may still draw the mission's goal.
-            near = g and abs(g[0] - CLICK[0]) <= tol and abs(g[1] - CLICK[1]) <= tol
-            return g if near else None
+            return g if at_click(g) else None
 
         wait_for(drawn_goal, 10, "the clicked goal drawn as the goal flown")
         start = math.dist(barycenter(positions(d)), CLICK)
