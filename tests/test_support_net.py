@@ -1,0 +1,32 @@
+"""The test helpers' free ports never come from the kernel's ephemeral range."""
+
+from __future__ import annotations
+
+import socket
+
+from tests.support.net import ephemeral_range, free_tcp_port, free_udp_port, free_udp_range
+
+
+def test_free_ports_are_bindable_and_outside_the_ephemeral_range() -> None:
+    low, high = ephemeral_range()
+    ports = [free_udp_port(), free_tcp_port(), *free_udp_range(9)]
+    assert all(not low <= p <= high for p in ports), (ports, low, high)
+    block = free_udp_range(9)
+    assert block == list(range(block[0], block[0] + 9))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", block[0]))  # free when handed out
+
+
+def test_an_ephemeral_bind_never_lands_on_a_handed_out_range() -> None:
+    """The race of a CI failure: a simulator's ``--local-port 0`` took a link's chosen port."""
+    block = set(free_udp_range(4))
+    socks = []
+    try:
+        for _ in range(200):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", 0))
+            assert s.getsockname()[1] not in block
+    finally:
+        for s in socks:
+            s.close()
