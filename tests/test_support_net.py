@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import socket
 
+import pytest
+
 from tests.support.net import ephemeral_range, free_tcp_port, free_udp_port, free_udp_range
+
+LOW, HIGH = ephemeral_range()
+pytestmark = pytest.mark.skipif(LOW <= 10000 and HIGH >= 65535 - 9,
+                                reason="the ephemeral range covers every port here")
 
 
 def test_free_ports_are_bindable_and_outside_the_ephemeral_range() -> None:
-    low, high = ephemeral_range()
     ports = [free_udp_port(), free_tcp_port(), *free_udp_range(9)]
-    assert all(not low <= p <= high for p in ports), (ports, low, high)
+    assert all(not LOW <= p <= HIGH for p in ports), (ports, LOW, HIGH)
     block = free_udp_range(9)
     assert block == list(range(block[0], block[0] + 9))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

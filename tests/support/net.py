@@ -51,13 +51,20 @@ def _bindable(kind: int, ports: range) -> bool:
             k.close()
 
 
+def _os_chosen(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def _free_range(kind: int, count: int, attempts: int = 200) -> list[int]:
     first, last = _candidates(count)
-    if last < first:
-        raise RuntimeError(f"no span of {count} ports outside the ephemeral range")
     rng = random.Random()
     for _ in range(attempts):
-        base = rng.randint(first, last)
+        # A machine whose ephemeral range covers every port leaves only the racy way.
+        base = rng.randint(first, last) if first <= last else _os_chosen(kind)
+        if base + count > 65536:
+            continue
         if _bindable(kind, range(base, base + count)):
             return list(range(base, base + count))
     raise RuntimeError(f"no {count} consecutive free ports on 127.0.0.1 after {attempts} tries")
