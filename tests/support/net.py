@@ -4,7 +4,7 @@ The ports come from outside the kernel's ephemeral range (``ip_local_port_range`
 OS hands out for ``bind(0)`` is free at that moment only: between the test picking it and the
 process under test binding it, any socket bound to port 0 (a simulator's ``--local-port 0``, a
 zenoh client's outgoing TCP connection) may be given the same number, and the process under test
-then fails with "port already in use". A port below the ephemeral range is never handed out so.
+then fails with "port already in use". A port outside the ephemeral range is never handed out so.
 """
 
 from __future__ import annotations
